@@ -1,0 +1,197 @@
+use super::{Aabb, Ray, Vec3};
+
+/// A triangle given by its three corners.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Triangle {
+    /// First vertex.
+    pub a: Vec3,
+    /// Second vertex.
+    pub b: Vec3,
+    /// Third vertex.
+    pub c: Vec3,
+}
+
+impl Triangle {
+    /// A triangle from its corners.
+    pub fn new(a: Vec3, b: Vec3, c: Vec3) -> Triangle {
+        Triangle { a, b, c }
+    }
+
+    /// The box around the three vertices.
+    pub fn bounds(&self) -> Aabb {
+        Aabb::new(self.a.min(self.b).min(self.c), self.a.max(self.b).max(self.c))
+    }
+
+    /// True when the triangle has zero area: its edge cross product, computed in f64, is zero.
+    ///
+    /// Such triangles are kept in meshes (indices stay stable) but can never be hit.
+    pub fn is_degenerate(&self) -> bool {
+        let d = |p: Vec3, q: Vec3| [(q.x as f64) - (p.x as f64), (q.y as f64) - (p.y as f64), (q.z as f64) - (p.z as f64)];
+        let e1 = d(self.a, self.b);
+        let e2 = d(self.a, self.c);
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        n == [0.0, 0.0, 0.0]
+    }
+
+    /// Unit normal by the right-hand rule over `a`, `b`, `c` (zero for a degenerate triangle).
+    pub fn normal(&self) -> Vec3 {
+        (self.b - self.a).cross(self.c - self.a).normalize_or_zero()
+    }
+}
+
+/// A hit of a ray on one triangle: distance and barycentric coordinates of `b` and `c`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TriangleHit {
+    /// Ray parameter of the hit.
+    pub t: f32,
+    /// Barycentric weight of `b`.
+    pub u: f32,
+    /// Barycentric weight of `c`.
+    pub v: f32,
+}
+
+/// A ray prepared for the watertight ray/triangle test of Woop, Benthin and Wald (JCGT 2013).
+///
+/// The test shears space so that the ray runs along +z from the origin; a triangle is hit when
+/// the origin lies inside its 2-D projection, decided by the signs of three edge functions.
+/// Edges shared by two triangles produce the same edge function with opposite sign, so a ray
+/// through a shared edge or vertex always hits at least one of them: nothing slips through.
+/// Edge functions that come out exactly zero are recomputed in f64, as the paper prescribes.
+///
+/// ```
+/// use kdray::geometry::{PreparedRay, Ray, Triangle, Vec3};
+/// let tri = Triangle::new(Vec3::new(-1.0, -1.0, 5.0), Vec3::new(1.0, -1.0, 5.0), Vec3::new(0.0, 1.0, 5.0));
+/// let ray = PreparedRay::new(&Ray::new(Vec3::ZERO, Vec3::Z));
+/// let hit = ray.intersect(&tri, 0.0, f32::INFINITY).unwrap();
+/// assert_eq!(hit.t, 5.0);
+/// ```
+#[derive(Clone, Copy, Debug)]
+pub struct PreparedRay {
+    origin: Vec3,
+    kx: usize,
+    ky: usize,
+    kz: usize,
+    sx: f32,
+    sy: f32,
+    sz: f32,
+}
+
+impl PreparedRay {
+    /// Precomputes the axis permutation and shear for `ray`. The direction must be non-zero.
+    #[inline]
+    pub fn new(ray: &Ray) -> PreparedRay {
+        let d = ray.direction;
+        let kz = d.abs().max_position();
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        // Keep the winding of the projected triangle independent of the direction's sign.
+        if d[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        PreparedRay { origin: ray.origin, kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
+    }
+
+    /// Intersects the ray with `tri`, accepting hits with `tmin <= t <= tmax`.
+    ///
+    /// A zero determinant (ray in the triangle's plane) is a miss. Degenerate triangles may
+    /// round to a tiny non-zero determinant, so the engines leave them out altogether
+    /// (see [`Triangle::is_degenerate`]).
+    #[inline(always)]
+    pub fn intersect(&self, tri: &Triangle, tmin: f32, tmax: f32) -> Option<TriangleHit> {
+        let (kx, ky, kz) = (self.kx, self.ky, self.kz);
+        let a = tri.a - self.origin;
+        let b = tri.b - self.origin;
+        let c = tri.c - self.origin;
+        let ax = a[kx] - self.sx * a[kz];
+        let ay = a[ky] - self.sy * a[kz];
+        let bx = b[kx] - self.sx * b[kz];
+        let by = b[ky] - self.sy * b[kz];
+        let cx = c[kx] - self.sx * c[kz];
+        let cy = c[ky] - self.sy * c[kz];
+        let mut u = cx * by - cy * bx;
+        let mut v = ax * cy - ay * cx;
+        let mut w = bx * ay - by * ax;
+        if u == 0.0 || v == 0.0 || w == 0.0 {
+            let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
+            u = f(cx, by, cy, bx);
+            v = f(ax, cy, ay, cx);
+            w = f(bx, ay, by, ax);
+        }
+        if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
+            return None;
+        }
+        let det = u + v + w;
+        if det == 0.0 {
+            return None;
+        }
+        let az = self.sz * a[kz];
+        let bz = self.sz * b[kz];
+        let cz = self.sz * c[kz];
+        let t = (u * az + v * bz + w * cz) / det;
+        // Written so that a NaN t fails the test.
+        if !(t >= tmin && t <= tmax) {
+            return None;
+        }
+        let inv = 1.0 / det;
+        Some(TriangleHit { t, u: v * inv, v: w * inv })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tri() -> Triangle {
+        Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 1.0))
+    }
+
+    #[test]
+    fn hits_from_both_sides_with_unnormalized_direction() {
+        let front = PreparedRay::new(&Ray::new(Vec3::new(0.25, 0.25, 0.0), Vec3::new(0.0, 0.0, 4.0)));
+        let h = front.intersect(&tri(), 0.0, f32::INFINITY).unwrap();
+        assert_eq!(h.t, 0.25);
+        assert!((h.u - 0.25).abs() < 1e-6 && (h.v - 0.25).abs() < 1e-6);
+        let back = PreparedRay::new(&Ray::new(Vec3::new(0.25, 0.25, 3.0), Vec3::new(0.0, 0.0, -1.0)));
+        assert_eq!(back.intersect(&tri(), 0.0, f32::INFINITY).unwrap().t, 2.0);
+    }
+
+    #[test]
+    fn respects_the_accepted_range() {
+        let r = PreparedRay::new(&Ray::new(Vec3::new(0.25, 0.25, 0.0), Vec3::Z));
+        assert!(r.intersect(&tri(), 0.0, 0.5).is_none());
+        assert!(r.intersect(&tri(), 1.5, 9.0).is_none());
+        assert!(r.intersect(&tri(), 1.0, 1.0).is_some());
+    }
+
+    #[test]
+    fn shared_edge_does_not_leak() {
+        // Two triangles sharing the diagonal of the unit square; rays along the diagonal.
+        let t1 = Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(1.0, 1.0, 1.0));
+        let t2 = Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 1.0, 1.0), Vec3::new(0.0, 1.0, 1.0));
+        for i in 1..100 {
+            let s = i as f32 / 100.0;
+            let r = PreparedRay::new(&Ray::new(Vec3::new(s, s, 0.0), Vec3::new(0.001, -0.002, 1.0)));
+            let hits = [&t1, &t2].iter().filter(|t| r.intersect(t, 0.0, f32::INFINITY).is_some()).count();
+            assert!(hits >= 1, "ray {i} slipped through the shared edge");
+        }
+    }
+
+    #[test]
+    fn zero_area_triangles_are_recognized() {
+        let flat = Triangle::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), Vec3::new(2.0, 2.0, 2.0));
+        assert!(flat.is_degenerate());
+        let point = Triangle::new(Vec3::ONE, Vec3::ONE, Vec3::ONE);
+        assert!(point.is_degenerate());
+        assert!(!tri().is_degenerate());
+    }
+
+    #[test]
+    fn ray_in_the_triangle_plane_misses() {
+        let r = PreparedRay::new(&Ray::new(Vec3::new(-1.0, 0.25, 1.0), Vec3::X));
+        assert!(r.intersect(&tri(), 0.0, f32::INFINITY).is_none());
+    }
+}

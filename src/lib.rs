@@ -1,0 +1,10 @@
+//! kdray: a kd-tree over triangle meshes that answers closest-hit and any-hit ray queries fast.
+//!
+//! Layers, bottom to top: [`geometry`] (vectors, boxes, rays, the watertight triangle test) →
+//! [`mesh`] (loading OBJ, PLY and `.cs350_binary`) → [`kdtree`] (the 8-byte node, the build
+//! strategies, traversal) → [`tools`] (ray generators, file formats, pictures) → the `kdray` CLI.
+
+#![warn(missing_docs)]
+
+pub mod geometry;
+pub mod mesh;
