@@ -85,7 +85,8 @@ impl PreparedRay {
     #[inline]
     pub fn new(ray: &Ray) -> PreparedRay {
         let d = ray.direction;
-        let kz = d.abs().max_position();
+        let m = d.abs();
+        let kz = if m.x >= m.y && m.x >= m.z { 0 } else if m.y >= m.z { 1 } else { 2 };
         let mut kx = (kz + 1) % 3;
         let mut ky = (kx + 1) % 3;
         // Keep the winding of the projected triangle independent of the direction's sign.
