@@ -6,5 +6,8 @@
 
 #![warn(missing_docs)]
 
+pub mod brute;
 pub mod geometry;
+pub mod kdtree;
 pub mod mesh;
+pub mod query;

@@ -19,14 +19,23 @@ impl Triangle {
 
     /// The box around the three vertices.
     pub fn bounds(&self) -> Aabb {
-        Aabb::new(self.a.min(self.b).min(self.c), self.a.max(self.b).max(self.c))
+        Aabb::new(
+            self.a.min(self.b).min(self.c),
+            self.a.max(self.b).max(self.c),
+        )
     }
 
     /// True when the triangle has zero area: its edge cross product, computed in f64, is zero.
     ///
     /// Such triangles are kept in meshes (indices stay stable) but can never be hit.
     pub fn is_degenerate(&self) -> bool {
-        let d = |p: Vec3, q: Vec3| [(q.x as f64) - (p.x as f64), (q.y as f64) - (p.y as f64), (q.z as f64) - (p.z as f64)];
+        let d = |p: Vec3, q: Vec3| {
+            [
+                (q.x as f64) - (p.x as f64),
+                (q.y as f64) - (p.y as f64),
+                (q.z as f64) - (p.z as f64),
+            ]
+        };
         let e1 = d(self.a, self.b);
         let e2 = d(self.a, self.c);
         let n = [
@@ -86,14 +95,28 @@ impl PreparedRay {
     pub fn new(ray: &Ray) -> PreparedRay {
         let d = ray.direction;
         let m = d.abs();
-        let kz = if m.x >= m.y && m.x >= m.z { 0 } else if m.y >= m.z { 1 } else { 2 };
+        let kz = if m.x >= m.y && m.x >= m.z {
+            0
+        } else if m.y >= m.z {
+            1
+        } else {
+            2
+        };
         let mut kx = (kz + 1) % 3;
         let mut ky = (kx + 1) % 3;
         // Keep the winding of the projected triangle independent of the direction's sign.
         if d[kz] < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
-        PreparedRay { origin: ray.origin, kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
+        PreparedRay {
+            origin: ray.origin,
+            kx,
+            ky,
+            kz,
+            sx: d[kx] / d[kz],
+            sy: d[ky] / d[kz],
+            sz: 1.0 / d[kz],
+        }
     }
 
     /// Intersects the ray with `tri`, accepting hits with `tmin <= t <= tmax`.
@@ -117,7 +140,9 @@ impl PreparedRay {
         let mut v = ax * cy - ay * cx;
         let mut w = bx * ay - by * ax;
         if u == 0.0 || v == 0.0 || w == 0.0 {
-            let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
+            let f = |p: f32, q: f32, r: f32, s: f32| {
+                ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32
+            };
             u = f(cx, by, cy, bx);
             v = f(ax, cy, ay, cx);
             w = f(bx, ay, by, ax);
@@ -138,7 +163,11 @@ impl PreparedRay {
             return None;
         }
         let inv = 1.0 / det;
-        Some(TriangleHit { t, u: v * inv, v: w * inv })
+        Some(TriangleHit {
+            t,
+            u: v * inv,
+            v: w * inv,
+        })
     }
 }
 
@@ -147,16 +176,26 @@ mod tests {
     use super::*;
 
     fn tri() -> Triangle {
-        Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 1.0))
+        Triangle::new(
+            Vec3::new(0.0, 0.0, 1.0),
+            Vec3::new(1.0, 0.0, 1.0),
+            Vec3::new(0.0, 1.0, 1.0),
+        )
     }
 
     #[test]
     fn hits_from_both_sides_with_unnormalized_direction() {
-        let front = PreparedRay::new(&Ray::new(Vec3::new(0.25, 0.25, 0.0), Vec3::new(0.0, 0.0, 4.0)));
+        let front = PreparedRay::new(&Ray::new(
+            Vec3::new(0.25, 0.25, 0.0),
+            Vec3::new(0.0, 0.0, 4.0),
+        ));
         let h = front.intersect(&tri(), 0.0, f32::INFINITY).unwrap();
         assert_eq!(h.t, 0.25);
         assert!((h.u - 0.25).abs() < 1e-6 && (h.v - 0.25).abs() < 1e-6);
-        let back = PreparedRay::new(&Ray::new(Vec3::new(0.25, 0.25, 3.0), Vec3::new(0.0, 0.0, -1.0)));
+        let back = PreparedRay::new(&Ray::new(
+            Vec3::new(0.25, 0.25, 3.0),
+            Vec3::new(0.0, 0.0, -1.0),
+        ));
         assert_eq!(back.intersect(&tri(), 0.0, f32::INFINITY).unwrap().t, 2.0);
     }
 
@@ -171,19 +210,37 @@ mod tests {
     #[test]
     fn shared_edge_does_not_leak() {
         // Two triangles sharing the diagonal of the unit square; rays along the diagonal.
-        let t1 = Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(1.0, 1.0, 1.0));
-        let t2 = Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 1.0, 1.0), Vec3::new(0.0, 1.0, 1.0));
+        let t1 = Triangle::new(
+            Vec3::new(0.0, 0.0, 1.0),
+            Vec3::new(1.0, 0.0, 1.0),
+            Vec3::new(1.0, 1.0, 1.0),
+        );
+        let t2 = Triangle::new(
+            Vec3::new(0.0, 0.0, 1.0),
+            Vec3::new(1.0, 1.0, 1.0),
+            Vec3::new(0.0, 1.0, 1.0),
+        );
         for i in 1..100 {
             let s = i as f32 / 100.0;
-            let r = PreparedRay::new(&Ray::new(Vec3::new(s, s, 0.0), Vec3::new(0.001, -0.002, 1.0)));
-            let hits = [&t1, &t2].iter().filter(|t| r.intersect(t, 0.0, f32::INFINITY).is_some()).count();
+            let r = PreparedRay::new(&Ray::new(
+                Vec3::new(s, s, 0.0),
+                Vec3::new(0.001, -0.002, 1.0),
+            ));
+            let hits = [&t1, &t2]
+                .iter()
+                .filter(|t| r.intersect(t, 0.0, f32::INFINITY).is_some())
+                .count();
             assert!(hits >= 1, "ray {i} slipped through the shared edge");
         }
     }
 
     #[test]
     fn zero_area_triangles_are_recognized() {
-        let flat = Triangle::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), Vec3::new(2.0, 2.0, 2.0));
+        let flat = Triangle::new(
+            Vec3::ZERO,
+            Vec3::new(1.0, 1.0, 1.0),
+            Vec3::new(2.0, 2.0, 2.0),
+        );
         assert!(flat.is_degenerate());
         let point = Triangle::new(Vec3::ONE, Vec3::ONE, Vec3::ONE);
         assert!(point.is_degenerate());

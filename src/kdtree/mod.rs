@@ -1,0 +1,127 @@
+//! The kd-tree: the 8-byte [`Node`], the build strategies and the traversal.
+//!
+//! ```
+//! use kdray::geometry::{Ray, Triangle, Vec3};
+//! use kdray::kdtree::{BuildConfig, KdTree};
+//! use kdray::mesh::Mesh;
+//!
+//! let floor = Triangle::new(Vec3::new(-1.0, 0.0, -1.0), Vec3::new(1.0, 0.0, -1.0), Vec3::new(0.0, 0.0, 1.0));
+//! let mesh = Mesh::from_triangles(&[floor]).unwrap();
+//! let tree = KdTree::build(&mesh, &BuildConfig::default());
+//! let hit = tree.intersect(&Ray::new(Vec3::new(0.0, 2.0, 0.0), Vec3::NEG_Y)).unwrap();
+//! assert_eq!((hit.triangle, hit.t), (0, 2.0));
+//! assert!(tree.occluded(&Ray::new(Vec3::new(0.0, 2.0, 0.0), Vec3::NEG_Y)));
+//! ```
+
+mod build;
+mod config;
+mod cost;
+mod node;
+mod stats;
+mod traverse;
+
+pub use config::{BuildConfig, MAX_LEVELS, Strategy};
+pub use cost::SahCost;
+pub use node::Node;
+pub use stats::TreeStats;
+pub use traverse::QueryStats;
+
+use crate::geometry::{Aabb, Triangle};
+use crate::mesh::Mesh;
+use build::{Builder, Prim};
+use std::time::Instant;
+
+/// A kd-tree over the triangles of a mesh.
+///
+/// Nodes live in one array in depth-first order (left child of node `i` is node `i + 1`);
+/// `bounds[i]` is the box around every triangle referenced below node `i`; leaves point into
+/// `indices`, the primitive-index list, so a triangle straddling a split is referenced from
+/// several leaves without duplicating its geometry.
+#[derive(Clone, Debug)]
+pub struct KdTree {
+    nodes: Vec<Node>,
+    bounds: Vec<Aabb>,
+    indices: Vec<u32>,
+    triangles: Vec<Triangle>,
+    root_box: Aabb,
+    /// Largest absolute coordinate of the root box, for the traversal's error bounds.
+    scene_scale: f32,
+    config: BuildConfig,
+    build_seconds: f64,
+}
+
+impl KdTree {
+    /// Builds a tree over `mesh`. Zero-area triangles are left out (they can never be hit).
+    ///
+    /// # Panics
+    /// If `config` fails [`BuildConfig::validate`], or the tree would exceed 2^30 nodes.
+    pub fn build(mesh: &Mesh, config: &BuildConfig) -> KdTree {
+        if let Err(e) = config.validate() {
+            panic!("invalid build configuration: {e}");
+        }
+        let start = Instant::now();
+        let triangles: Vec<Triangle> = mesh.triangles().collect();
+        let prims: Vec<Prim> = triangles
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| !t.is_degenerate())
+            .map(|(i, t)| Prim {
+                tri: i as u32,
+                bounds: t.bounds(),
+            })
+            .collect();
+        let root_box = prims.iter().fold(Aabb::EMPTY, |b, p| b.union(&p.bounds));
+        let builder = Builder::new(&triangles, config, prims.len());
+        let out = builder.build(root_box, prims);
+        KdTree {
+            nodes: out.nodes,
+            bounds: out.bounds,
+            indices: out.indices,
+            root_box,
+            scene_scale: root_box.max_abs_coordinate(),
+            triangles,
+            config: *config,
+            build_seconds: start.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// The nodes in depth-first order; node 0 is the root.
+    pub fn nodes(&self) -> &[Node] {
+        &self.nodes
+    }
+
+    /// Tight bounds of every node, same index as [`KdTree::nodes`].
+    pub fn bounds(&self) -> &[Aabb] {
+        &self.bounds
+    }
+
+    /// The primitive-index list the leaves point into.
+    pub fn indices(&self) -> &[u32] {
+        &self.indices
+    }
+
+    /// All triangles of the mesh, by mesh index (zero-area ones included but never referenced).
+    pub fn triangles(&self) -> &[Triangle] {
+        &self.triangles
+    }
+
+    /// Triangle indices referenced by leaf `node`.
+    pub fn leaf_triangles(&self, node: usize) -> &[u32] {
+        &self.indices[self.nodes[node].triangle_range()]
+    }
+
+    /// The box of the root cell: the bounds of all non-degenerate triangles.
+    pub fn root_box(&self) -> Aabb {
+        self.root_box
+    }
+
+    /// The configuration the tree was built with.
+    pub fn config(&self) -> &BuildConfig {
+        &self.config
+    }
+
+    /// Wall-clock seconds the build took.
+    pub fn build_seconds(&self) -> f64 {
+        self.build_seconds
+    }
+}

@@ -1,0 +1,76 @@
+//! Queries common to every engine, and their parallel batch forms.
+
+use crate::brute::BruteForce;
+use crate::geometry::{Hit, Ray};
+use crate::kdtree::KdTree;
+use rayon::prelude::*;
+
+/// Rays handed to one rayon task: large enough to amortize scheduling, small enough to
+/// balance the load when some rays are far costlier than others.
+const BATCH_CHUNK: usize = 1024;
+
+/// Anything that answers closest-hit and any-hit ray queries.
+///
+/// ```
+/// use kdray::geometry::{Ray, Triangle, Vec3};
+/// use kdray::kdtree::{BuildConfig, KdTree};
+/// use kdray::mesh::Mesh;
+/// use kdray::query::Intersector;
+/// let t = Triangle::new(Vec3::new(-1.0, -1.0, 3.0), Vec3::new(1.0, -1.0, 3.0), Vec3::new(0.0, 1.0, 3.0));
+/// let tree = KdTree::build(&Mesh::from_triangles(&[t]).unwrap(), &BuildConfig::default());
+/// let rays = vec![Ray::new(Vec3::ZERO, Vec3::Z), Ray::new(Vec3::ZERO, Vec3::NEG_Z)];
+/// let hits = tree.intersect_all(&rays);
+/// assert_eq!(hits[0].map(|h| h.triangle), Some(0));
+/// assert!(hits[1].is_none());
+/// ```
+pub trait Intersector: Sync {
+    /// The closest hit in the ray's range, lowest triangle index on ties.
+    fn closest_hit(&self, ray: &Ray) -> Option<Hit>;
+
+    /// Whether anything is hit in the ray's range.
+    fn any_hit(&self, ray: &Ray) -> bool;
+
+    /// [`Intersector::closest_hit`] for every ray, in parallel on the current rayon pool.
+    fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
+        let mut out = vec![None; rays.len()];
+        out.par_chunks_mut(BATCH_CHUNK)
+            .zip(rays.par_chunks(BATCH_CHUNK))
+            .for_each(|(hits, rays)| {
+                for (h, r) in hits.iter_mut().zip(rays) {
+                    *h = self.closest_hit(r);
+                }
+            });
+        out
+    }
+
+    /// [`Intersector::any_hit`] for every ray, in parallel on the current rayon pool.
+    fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
+        let mut out = vec![false; rays.len()];
+        out.par_chunks_mut(BATCH_CHUNK)
+            .zip(rays.par_chunks(BATCH_CHUNK))
+            .for_each(|(hits, rays)| {
+                for (h, r) in hits.iter_mut().zip(rays) {
+                    *h = self.any_hit(r);
+                }
+            });
+        out
+    }
+}
+
+impl Intersector for KdTree {
+    fn closest_hit(&self, ray: &Ray) -> Option<Hit> {
+        self.intersect(ray)
+    }
+    fn any_hit(&self, ray: &Ray) -> bool {
+        self.occluded(ray)
+    }
+}
+
+impl Intersector for BruteForce {
+    fn closest_hit(&self, ray: &Ray) -> Option<Hit> {
+        self.intersect(ray)
+    }
+    fn any_hit(&self, ray: &Ray) -> bool {
+        self.occluded(ray)
+    }
+}

@@ -1,0 +1,159 @@
+//! Structure checks: the hand-computed splits of the specification, and the invariants of
+//! trees built over small meshes with several configurations.
+
+mod common;
+
+use common::check_structure;
+use kdray::geometry::{Ray, Triangle, Vec3};
+use kdray::kdtree::{BuildConfig, KdTree, Strategy};
+use kdray::mesh::Mesh;
+
+/// Six unit triangles at the given corners, each with vertices at corner, corner + (1,0,0)
+/// and corner + (1,1,0), z = 0.
+fn six_triangles() -> Mesh {
+    let corners = [
+        (0.0, 0.0),
+        (1.0, 2.0),
+        (2.0, 3.0),
+        (4.0, 0.0),
+        (6.0, 0.0),
+        (7.0, 2.0),
+    ];
+    let tris: Vec<Triangle> = corners
+        .iter()
+        .map(|&(x, y)| {
+            let c = Vec3::new(x, y, 0.0);
+            Triangle::new(c, c + Vec3::X, c + Vec3::new(1.0, 1.0, 0.0))
+        })
+        .collect();
+    Mesh::from_triangles(&tris).unwrap()
+}
+
+const ALL_STRATEGIES: [Strategy; 3] = [
+    Strategy::Sah,
+    Strategy::Endpoints,
+    Strategy::Uniform { samples: 100 },
+];
+
+#[test]
+fn hand_check_split_between_three_and_four() {
+    for strategy in ALL_STRATEGIES {
+        let config = BuildConfig {
+            strategy,
+            cost_traversal: 1.0,
+            cost_intersection: 80.0,
+            min_triangles: 3,
+            max_depth: 1000,
+            allow_empty_leaves: false,
+            ..BuildConfig::default()
+        };
+        let tree = KdTree::build(&six_triangles(), &config);
+        let root = tree.nodes()[0];
+        assert!(!root.is_leaf(), "{strategy}: root should split");
+        assert_eq!(root.axis(), 0, "{strategy}: split axis");
+        assert!(
+            (3.0..=4.0).contains(&root.split()),
+            "{strategy}: split at {}",
+            root.split()
+        );
+        assert_eq!(tree.nodes().len(), 3, "{strategy}: root and two leaves");
+        assert_eq!(tree.leaf_triangles(1), &[0, 1, 2]);
+        assert_eq!(tree.leaf_triangles(2), &[3, 4, 5]);
+    }
+}
+
+#[test]
+fn hand_check_expensive_traversal_gives_one_leaf() {
+    for strategy in ALL_STRATEGIES {
+        let config = BuildConfig {
+            strategy,
+            cost_traversal: 1000.0,
+            cost_intersection: 64.0,
+            min_triangles: 1,
+            max_depth: 1000,
+            allow_empty_leaves: false,
+            ..BuildConfig::default()
+        };
+        let tree = KdTree::build(&six_triangles(), &config);
+        assert_eq!(tree.nodes().len(), 1, "{strategy}");
+        assert_eq!(tree.nodes()[0].count(), 6);
+    }
+}
+
+#[test]
+fn one_level_is_a_single_leaf_that_tests_everything() {
+    let mesh = six_triangles();
+    let tree = KdTree::build(
+        &mesh,
+        &BuildConfig {
+            max_depth: 1,
+            ..BuildConfig::default()
+        },
+    );
+    assert_eq!(tree.nodes().len(), 1);
+    let ray = Ray::new(Vec3::new(0.5, 0.2, 1.0), Vec3::NEG_Z);
+    let (hit, stats) = tree.intersect_with_stats(&ray);
+    assert_eq!(hit.unwrap().triangle, 0);
+    assert_eq!(stats.tested_triangles, 6);
+    assert_eq!(stats.traversed_nodes, vec![0]);
+}
+
+#[test]
+fn empty_mesh_and_single_triangle() {
+    let empty = Mesh::default();
+    let tree = KdTree::build(&empty, &BuildConfig::default());
+    assert_eq!(tree.nodes().len(), 1);
+    assert!(tree.intersect(&Ray::new(Vec3::ZERO, Vec3::X)).is_none());
+    assert_eq!(tree.stats().depth, 0);
+
+    let one = Mesh::from_triangles(&[Triangle::new(Vec3::ZERO, Vec3::X, Vec3::Y)]).unwrap();
+    let tree = KdTree::build(&one, &BuildConfig::default());
+    let hit = tree
+        .intersect(&Ray::new(Vec3::new(0.25, 0.25, -1.0), Vec3::Z))
+        .unwrap();
+    assert_eq!((hit.triangle, hit.t), (0, 1.0));
+}
+
+#[test]
+fn structure_holds_on_a_random_soup() {
+    // A deterministic soup big enough for deep trees.
+    let mut state = 12345u64;
+    let mut next = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 40) as f32) / (1u64 << 24) as f32
+    };
+    let tris: Vec<Triangle> = (0..3000)
+        .map(|_| {
+            let c = Vec3::new(next(), next(), next()) * 10.0;
+            let s = next() * 0.5;
+            Triangle::new(
+                c,
+                c + Vec3::new(s, next() * s, 0.0),
+                c + Vec3::new(0.0, s, next() * s),
+            )
+        })
+        .collect();
+    let mesh = Mesh::from_triangles(&tris).unwrap();
+    for strategy in [
+        Strategy::Sah,
+        Strategy::Endpoints,
+        Strategy::Uniform { samples: 16 },
+    ] {
+        for allow_empty_leaves in [true, false] {
+            for max_depth in [0, 3, 12] {
+                let config = BuildConfig {
+                    strategy,
+                    allow_empty_leaves,
+                    max_depth,
+                    ..BuildConfig::default()
+                };
+                let tree = KdTree::build(&mesh, &config);
+                check_structure(&tree, &mesh, &config)
+                    .unwrap_or_else(|e| panic!("{config:?}: {e}"));
+                assert!(tree.stats().depth < config.levels_for(mesh.triangle_count()));
+            }
+        }
+    }
+}
