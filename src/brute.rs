@@ -31,6 +31,11 @@ impl BruteForce {
         BruteForce { triangles, usable }
     }
 
+    /// All triangles of the mesh, by index.
+    pub fn triangles(&self) -> &[Triangle] {
+        &self.triangles
+    }
+
     /// Number of triangles that a query tests.
     pub fn tested_per_query(&self) -> usize {
         self.usable.len()

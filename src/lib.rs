@@ -11,3 +11,4 @@ pub mod geometry;
 pub mod kdtree;
 pub mod mesh;
 pub mod query;
+pub mod tools;

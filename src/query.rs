@@ -1,7 +1,7 @@
 //! Queries common to every engine, and their parallel batch forms.
 
 use crate::brute::BruteForce;
-use crate::geometry::{Hit, Ray};
+use crate::geometry::{Hit, Ray, Triangle};
 use crate::kdtree::KdTree;
 use rayon::prelude::*;
 
@@ -29,6 +29,9 @@ pub trait Intersector: Sync {
 
     /// Whether anything is hit in the ray's range.
     fn any_hit(&self, ray: &Ray) -> bool;
+
+    /// The corners of triangle `index` of the mesh, if there is one.
+    fn triangle(&self, index: u32) -> Option<Triangle>;
 
     /// [`Intersector::closest_hit`] for every ray, in parallel on the current rayon pool.
     fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
@@ -64,6 +67,9 @@ impl Intersector for KdTree {
     fn any_hit(&self, ray: &Ray) -> bool {
         self.occluded(ray)
     }
+    fn triangle(&self, index: u32) -> Option<Triangle> {
+        self.triangles().get(index as usize).copied()
+    }
 }
 
 impl Intersector for BruteForce {
@@ -72,5 +78,8 @@ impl Intersector for BruteForce {
     }
     fn any_hit(&self, ray: &Ray) -> bool {
         self.occluded(ray)
+    }
+    fn triangle(&self, index: u32) -> Option<Triangle> {
+        self.triangles().get(index as usize).copied()
     }
 }

@@ -1,0 +1,8 @@
+//! Tools built on the tree: cameras and ray generators, the binary ray and hit files, and
+//! Graphviz pictures of trees.
+
+pub mod camera;
+pub mod dot;
+pub mod rays;
+pub mod raysfile;
+pub mod render;
