@@ -25,9 +25,7 @@ impl BruteForce {
     /// Prepares the triangles of `mesh`.
     pub fn new(mesh: &Mesh) -> BruteForce {
         let triangles: Vec<Triangle> = mesh.triangles().collect();
-        let usable = (0..triangles.len() as u32)
-            .filter(|&i| !triangles[i as usize].is_degenerate())
-            .collect();
+        let usable = (0..triangles.len() as u32).filter(|&i| !triangles[i as usize].is_degenerate()).collect();
         BruteForce { triangles, usable }
     }
 
@@ -53,12 +51,7 @@ impl BruteForce {
             if let Some(h) = prepared.intersect(&self.triangles[i as usize], ray.tmin, best_t) {
                 if Hit::beats(h.t, i, &best) {
                     best_t = h.t;
-                    best = Some(Hit {
-                        triangle: i,
-                        t: h.t,
-                        u: h.u,
-                        v: h.v,
-                    });
+                    best = Some(Hit { triangle: i, t: h.t, u: h.u, v: h.v });
                 }
             }
         }
@@ -71,10 +64,6 @@ impl BruteForce {
             return false;
         }
         let prepared = PreparedRay::new(ray);
-        self.usable.iter().any(|&i| {
-            prepared
-                .intersect(&self.triangles[i as usize], ray.tmin, ray.tmax)
-                .is_some()
-        })
+        self.usable.iter().any(|&i| prepared.intersect(&self.triangles[i as usize], ray.tmin, ray.tmax).is_some())
     }
 }

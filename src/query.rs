@@ -36,26 +36,22 @@ pub trait Intersector: Sync {
     /// [`Intersector::closest_hit`] for every ray, in parallel on the current rayon pool.
     fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
         let mut out = vec![None; rays.len()];
-        out.par_chunks_mut(BATCH_CHUNK)
-            .zip(rays.par_chunks(BATCH_CHUNK))
-            .for_each(|(hits, rays)| {
-                for (h, r) in hits.iter_mut().zip(rays) {
-                    *h = self.closest_hit(r);
-                }
-            });
+        out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(hits, rays)| {
+            for (h, r) in hits.iter_mut().zip(rays) {
+                *h = self.closest_hit(r);
+            }
+        });
         out
     }
 
     /// [`Intersector::any_hit`] for every ray, in parallel on the current rayon pool.
     fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
         let mut out = vec![false; rays.len()];
-        out.par_chunks_mut(BATCH_CHUNK)
-            .zip(rays.par_chunks(BATCH_CHUNK))
-            .for_each(|(hits, rays)| {
-                for (h, r) in hits.iter_mut().zip(rays) {
-                    *h = self.any_hit(r);
-                }
-            });
+        out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(hits, rays)| {
+            for (h, r) in hits.iter_mut().zip(rays) {
+                *h = self.any_hit(r);
+            }
+        });
         out
     }
 }

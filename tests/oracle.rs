@@ -37,11 +37,8 @@ fn triangle() -> impl Strategy<Value = Triangle> {
 
 /// A soup with some triangles duplicated.
 fn mesh() -> impl Strategy<Value = Mesh> {
-    (
-        prop::collection::vec(triangle(), 0..48),
-        prop::collection::vec(any::<prop::sample::Index>(), 0..6),
-    )
-        .prop_map(|(mut tris, dups)| {
+    (prop::collection::vec(triangle(), 0..48), prop::collection::vec(any::<prop::sample::Index>(), 0..6)).prop_map(
+        |(mut tris, dups)| {
             if !tris.is_empty() {
                 for d in dups {
                     let t = tris[d.index(tris.len())];
@@ -49,7 +46,8 @@ fn mesh() -> impl Strategy<Value = Mesh> {
                 }
             }
             Mesh::from_triangles(&tris).unwrap()
-        })
+        },
+    )
 }
 
 fn direction() -> impl Strategy<Value = Vec3> {
@@ -79,12 +77,7 @@ fn ray() -> impl Strategy<Value = Ray> {
         1 => (-1.0f32..1.0, 0.0f32..6.0).prop_map(|(a, len)| (a, a + len)),
         1 => Just((f32::NEG_INFINITY, f32::INFINITY)),
     ];
-    (point(), direction(), range).prop_map(|(o, d, (tmin, tmax))| Ray {
-        origin: o,
-        direction: d,
-        tmin,
-        tmax,
-    })
+    (point(), direction(), range).prop_map(|(o, d, (tmin, tmax))| Ray { origin: o, direction: d, tmin, tmax })
 }
 
 fn config() -> impl Strategy<Value = BuildConfig> {
@@ -94,43 +87,22 @@ fn config() -> impl Strategy<Value = BuildConfig> {
         Just(SplitStrategy::Uniform { samples: 100 }),
         (1u32..8).prop_map(|samples| SplitStrategy::Uniform { samples }),
     ];
-    (
-        strategy,
-        prop_oneof![Just(1u32), Just(2), Just(8), Just(0)],
-        0u32..4,
-        any::<bool>(),
-        0.0f32..0.9,
-        1.0f32..200.0,
-    )
-        .prop_map(
-            |(strategy, max_depth, min_triangles, allow_empty_leaves, empty_bonus, ci)| {
-                BuildConfig {
-                    strategy,
-                    max_depth,
-                    min_triangles,
-                    allow_empty_leaves,
-                    empty_bonus,
-                    cost_intersection: ci,
-                    ..BuildConfig::default()
-                }
-            },
-        )
+    (strategy, prop_oneof![Just(1u32), Just(2), Just(8), Just(0)], 0u32..4, any::<bool>(), 0.0f32..0.9, 1.0f32..200.0)
+        .prop_map(|(strategy, max_depth, min_triangles, allow_empty_leaves, empty_bonus, ci)| BuildConfig {
+            strategy,
+            max_depth,
+            min_triangles,
+            allow_empty_leaves,
+            empty_bonus,
+            cost_intersection: ci,
+            ..BuildConfig::default()
+        })
 }
 
 fn assert_agrees(tree: &KdTree, oracle: &BruteForce, ray: &Ray) -> Result<(), TestCaseError> {
     let expected = oracle.intersect(ray);
-    prop_assert_eq!(
-        tree.intersect(ray),
-        expected,
-        "closest hit differs for {:?}",
-        ray
-    );
-    prop_assert_eq!(
-        tree.occluded(ray),
-        expected.is_some(),
-        "occluded differs for {:?}",
-        ray
-    );
+    prop_assert_eq!(tree.intersect(ray), expected, "closest hit differs for {:?}", ray);
+    prop_assert_eq!(tree.occluded(ray), expected.is_some(), "occluded differs for {:?}", ray);
     prop_assert_eq!(tree.intersect_with_stats(ray).0, expected);
     Ok(())
 }

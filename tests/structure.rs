@@ -11,14 +11,7 @@ use kdray::mesh::Mesh;
 /// Six unit triangles at the given corners, each with vertices at corner, corner + (1,0,0)
 /// and corner + (1,1,0), z = 0.
 fn six_triangles() -> Mesh {
-    let corners = [
-        (0.0, 0.0),
-        (1.0, 2.0),
-        (2.0, 3.0),
-        (4.0, 0.0),
-        (6.0, 0.0),
-        (7.0, 2.0),
-    ];
+    let corners = [(0.0, 0.0), (1.0, 2.0), (2.0, 3.0), (4.0, 0.0), (6.0, 0.0), (7.0, 2.0)];
     let tris: Vec<Triangle> = corners
         .iter()
         .map(|&(x, y)| {
@@ -29,11 +22,7 @@ fn six_triangles() -> Mesh {
     Mesh::from_triangles(&tris).unwrap()
 }
 
-const ALL_STRATEGIES: [Strategy; 3] = [
-    Strategy::Sah,
-    Strategy::Endpoints,
-    Strategy::Uniform { samples: 100 },
-];
+const ALL_STRATEGIES: [Strategy; 3] = [Strategy::Sah, Strategy::Endpoints, Strategy::Uniform { samples: 100 }];
 
 #[test]
 fn hand_check_split_between_three_and_four() {
@@ -51,11 +40,7 @@ fn hand_check_split_between_three_and_four() {
         let root = tree.nodes()[0];
         assert!(!root.is_leaf(), "{strategy}: root should split");
         assert_eq!(root.axis(), 0, "{strategy}: split axis");
-        assert!(
-            (3.0..=4.0).contains(&root.split()),
-            "{strategy}: split at {}",
-            root.split()
-        );
+        assert!((3.0..=4.0).contains(&root.split()), "{strategy}: split at {}", root.split());
         assert_eq!(tree.nodes().len(), 3, "{strategy}: root and two leaves");
         assert_eq!(tree.leaf_triangles(1), &[0, 1, 2]);
         assert_eq!(tree.leaf_triangles(2), &[3, 4, 5]);
@@ -83,13 +68,7 @@ fn hand_check_expensive_traversal_gives_one_leaf() {
 #[test]
 fn one_level_is_a_single_leaf_that_tests_everything() {
     let mesh = six_triangles();
-    let tree = KdTree::build(
-        &mesh,
-        &BuildConfig {
-            max_depth: 1,
-            ..BuildConfig::default()
-        },
-    );
+    let tree = KdTree::build(&mesh, &BuildConfig { max_depth: 1, ..BuildConfig::default() });
     assert_eq!(tree.nodes().len(), 1);
     let ray = Ray::new(Vec3::new(0.5, 0.2, 1.0), Vec3::NEG_Z);
     let (hit, stats) = tree.intersect_with_stats(&ray);
@@ -108,9 +87,7 @@ fn empty_mesh_and_single_triangle() {
 
     let one = Mesh::from_triangles(&[Triangle::new(Vec3::ZERO, Vec3::X, Vec3::Y)]).unwrap();
     let tree = KdTree::build(&one, &BuildConfig::default());
-    let hit = tree
-        .intersect(&Ray::new(Vec3::new(0.25, 0.25, -1.0), Vec3::Z))
-        .unwrap();
+    let hit = tree.intersect(&Ray::new(Vec3::new(0.25, 0.25, -1.0), Vec3::Z)).unwrap();
     assert_eq!((hit.triangle, hit.t), (0, 1.0));
 }
 
@@ -119,41 +96,71 @@ fn structure_holds_on_a_random_soup() {
     // A deterministic soup big enough for deep trees.
     let mut state = 12345u64;
     let mut next = || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         ((state >> 40) as f32) / (1u64 << 24) as f32
     };
     let tris: Vec<Triangle> = (0..3000)
         .map(|_| {
             let c = Vec3::new(next(), next(), next()) * 10.0;
             let s = next() * 0.5;
-            Triangle::new(
-                c,
-                c + Vec3::new(s, next() * s, 0.0),
-                c + Vec3::new(0.0, s, next() * s),
-            )
+            Triangle::new(c, c + Vec3::new(s, next() * s, 0.0), c + Vec3::new(0.0, s, next() * s))
         })
         .collect();
     let mesh = Mesh::from_triangles(&tris).unwrap();
-    for strategy in [
-        Strategy::Sah,
-        Strategy::Endpoints,
-        Strategy::Uniform { samples: 16 },
-    ] {
+    for strategy in [Strategy::Sah, Strategy::Endpoints, Strategy::Uniform { samples: 16 }] {
         for allow_empty_leaves in [true, false] {
             for max_depth in [0, 3, 12] {
-                let config = BuildConfig {
-                    strategy,
-                    allow_empty_leaves,
-                    max_depth,
-                    ..BuildConfig::default()
-                };
+                let config = BuildConfig { strategy, allow_empty_leaves, max_depth, ..BuildConfig::default() };
                 let tree = KdTree::build(&mesh, &config);
-                check_structure(&tree, &mesh, &config)
-                    .unwrap_or_else(|e| panic!("{config:?}: {e}"));
+                check_structure(&tree, &mesh, &config).unwrap_or_else(|e| panic!("{config:?}: {e}"));
                 assert!(tree.stats().depth < config.levels_for(mesh.triangle_count()));
             }
         }
     }
+}
+
+fn soup(count: usize, seed: u64) -> Mesh {
+    let mut state = seed;
+    let mut next = || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((state >> 40) as f32) / (1u64 << 24) as f32
+    };
+    let tris: Vec<Triangle> = (0..count)
+        .map(|_| {
+            let c = Vec3::new(next(), next(), next()) * 10.0;
+            let s = next() * 0.8;
+            Triangle::new(c, c + Vec3::new(s, next() * s, next() * s), c + Vec3::new(next() * s, s, next() * s))
+        })
+        .collect();
+    Mesh::from_triangles(&tris).unwrap()
+}
+
+#[test]
+fn tree_is_identical_for_any_thread_count() {
+    let mesh = soup(12_000, 99);
+    for strategy in ALL_STRATEGIES {
+        let config = BuildConfig { strategy, ..BuildConfig::default() };
+        let build_with = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| KdTree::build(&mesh, &config))
+        };
+        let one = build_with(1);
+        for threads in [2, 3] {
+            let other = build_with(threads);
+            assert!(one.nodes() == other.nodes(), "{strategy}: nodes differ with {threads} threads");
+            assert!(one.bounds() == other.bounds(), "{strategy}: bounds differ with {threads} threads");
+            assert!(one.indices() == other.indices(), "{strategy}: indices differ with {threads} threads");
+        }
+    }
+}
+
+#[test]
+fn perfect_splits_beat_box_splits_on_a_soup() {
+    // Clipping straddlers to their cells tightens boxes, so the greedy build finds cheaper trees.
+    let mesh = soup(20_000, 7);
+    let sah = KdTree::build(&mesh, &BuildConfig::default());
+    let config = BuildConfig::default();
+    check_structure(&sah, &mesh, &config).unwrap();
+    let endpoints = KdTree::build(&mesh, &BuildConfig { strategy: Strategy::Endpoints, ..config });
+    assert!(sah.stats().sah_cost <= endpoints.stats().sah_cost * 1.001, "perfect splits should not cost more");
 }

@@ -22,10 +22,7 @@ pub struct Aabb {
 
 impl Aabb {
     /// The box that contains nothing.
-    pub const EMPTY: Aabb = Aabb {
-        min: Vec3::splat(f32::INFINITY),
-        max: Vec3::splat(f32::NEG_INFINITY),
-    };
+    pub const EMPTY: Aabb = Aabb { min: Vec3::splat(f32::INFINITY), max: Vec3::splat(f32::NEG_INFINITY) };
 
     /// A box from its two corners.
     pub fn new(min: Vec3, max: Vec3) -> Aabb {
@@ -64,11 +61,7 @@ impl Aabb {
 
     /// Edge lengths (zero for an empty box).
     pub fn extent(&self) -> Vec3 {
-        if self.is_empty() {
-            Vec3::ZERO
-        } else {
-            self.max - self.min
-        }
+        if self.is_empty() { Vec3::ZERO } else { self.max - self.min }
     }
 
     /// Centre point of the box.
@@ -117,11 +110,7 @@ impl Aabb {
 
     /// Largest absolute coordinate of either corner; 0 for an empty box.
     pub fn max_abs_coordinate(&self) -> f32 {
-        if self.is_empty() {
-            0.0
-        } else {
-            self.min.abs().max(self.max.abs()).max_element()
-        }
+        if self.is_empty() { 0.0 } else { self.min.abs().max(self.max.abs()).max_element() }
     }
 }
 

@@ -26,12 +26,7 @@ pub struct Ray {
 impl Ray {
     /// A ray accepting hits at `0 <= t < inf`.
     pub fn new(origin: Vec3, direction: Vec3) -> Ray {
-        Ray {
-            origin,
-            direction,
-            tmin: 0.0,
-            tmax: f32::INFINITY,
-        }
+        Ray { origin, direction, tmin: 0.0, tmax: f32::INFINITY }
     }
 
     /// The same ray with another accepted range.

@@ -19,37 +19,97 @@ impl Triangle {
 
     /// The box around the three vertices.
     pub fn bounds(&self) -> Aabb {
-        Aabb::new(
-            self.a.min(self.b).min(self.c),
-            self.a.max(self.b).max(self.c),
-        )
+        Aabb::new(self.a.min(self.b).min(self.c), self.a.max(self.b).max(self.c))
     }
 
     /// True when the triangle has zero area: its edge cross product, computed in f64, is zero.
     ///
     /// Such triangles are kept in meshes (indices stay stable) but can never be hit.
     pub fn is_degenerate(&self) -> bool {
-        let d = |p: Vec3, q: Vec3| {
-            [
-                (q.x as f64) - (p.x as f64),
-                (q.y as f64) - (p.y as f64),
-                (q.z as f64) - (p.z as f64),
-            ]
-        };
+        let d =
+            |p: Vec3, q: Vec3| [(q.x as f64) - (p.x as f64), (q.y as f64) - (p.y as f64), (q.z as f64) - (p.z as f64)];
         let e1 = d(self.a, self.b);
         let e2 = d(self.a, self.c);
-        let n = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
+        let n = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]];
         n == [0.0, 0.0, 0.0]
+    }
+
+    /// The box around the part of the triangle inside `cell`, or `None` when they do not meet.
+    ///
+    /// The triangle is clipped against the six planes of `cell` in f64 (Sutherland-Hodgman)
+    /// and the result rounded outwards to f32, so the box never misses a part of the triangle.
+    /// This is what "perfect splits" clip with.
+    ///
+    /// ```
+    /// use kdray::geometry::{Aabb, Triangle, Vec3};
+    /// let t = Triangle::new(Vec3::ZERO, Vec3::new(2.0, 0.0, 0.0), Vec3::new(0.0, 2.0, 0.0));
+    /// let cell = Aabb::new(Vec3::new(1.0, -1.0, -1.0), Vec3::new(3.0, 3.0, 1.0));
+    /// let b = t.clipped_bounds(&cell).unwrap();
+    /// assert_eq!((b.min.x, b.max.x, b.max.y), (1.0, 2.0, 1.0));
+    /// ```
+    pub fn clipped_bounds(&self, cell: &Aabb) -> Option<Aabb> {
+        let mut poly: Vec<[f64; 3]> =
+            [self.a, self.b, self.c].iter().map(|p| [p.x as f64, p.y as f64, p.z as f64]).collect();
+        let mut next = Vec::with_capacity(9);
+        for axis in 0..3 {
+            for (bound, keep_below) in [(cell.min[axis] as f64, false), (cell.max[axis] as f64, true)] {
+                clip_polygon(&poly, axis, bound, keep_below, &mut next);
+                std::mem::swap(&mut poly, &mut next);
+                if poly.is_empty() {
+                    return None;
+                }
+            }
+        }
+        let mut b = Aabb::EMPTY;
+        for p in &poly {
+            for axis in 0..3 {
+                b.min[axis] = b.min[axis].min(round_down(p[axis]));
+                b.max[axis] = b.max[axis].max(round_up(p[axis]));
+            }
+        }
+        let b = b.intersection(cell);
+        (!b.is_empty()).then_some(b)
     }
 
     /// Unit normal by the right-hand rule over `a`, `b`, `c` (zero for a degenerate triangle).
     pub fn normal(&self) -> Vec3 {
         (self.b - self.a).cross(self.c - self.a).normalize_or_zero()
     }
+}
+
+/// One Sutherland-Hodgman step: the part of `poly` on one side of the plane `axis = bound`
+/// (below it when `keep_below`), written to `out`.
+fn clip_polygon(poly: &[[f64; 3]], axis: usize, bound: f64, keep_below: bool, out: &mut Vec<[f64; 3]>) {
+    out.clear();
+    let inside = |p: &[f64; 3]| if keep_below { p[axis] <= bound } else { p[axis] >= bound };
+    for (i, cur) in poly.iter().enumerate() {
+        let prev = &poly[(i + poly.len() - 1) % poly.len()];
+        let (cur_in, prev_in) = (inside(cur), inside(prev));
+        if cur_in != prev_in {
+            let t = (bound - prev[axis]) / (cur[axis] - prev[axis]);
+            let mut p = [0.0; 3];
+            for k in 0..3 {
+                p[k] = prev[k] + (cur[k] - prev[k]) * t;
+            }
+            p[axis] = bound;
+            out.push(p);
+        }
+        if cur_in {
+            out.push(*cur);
+        }
+    }
+}
+
+/// The largest f32 not above `x`.
+fn round_down(x: f64) -> f32 {
+    let f = x as f32;
+    if f as f64 > x { f.next_down() } else { f }
+}
+
+/// The smallest f32 not below `x`.
+fn round_up(x: f64) -> f32 {
+    let f = x as f32;
+    if (f as f64) < x { f.next_up() } else { f }
 }
 
 /// A hit of a ray on one triangle: distance and barycentric coordinates of `b` and `c`.
@@ -108,15 +168,7 @@ impl PreparedRay {
         if d[kz] < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
-        PreparedRay {
-            origin: ray.origin,
-            kx,
-            ky,
-            kz,
-            sx: d[kx] / d[kz],
-            sy: d[ky] / d[kz],
-            sz: 1.0 / d[kz],
-        }
+        PreparedRay { origin: ray.origin, kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
     }
 
     /// Intersects the ray with `tri`, accepting hits with `tmin <= t <= tmax`.
@@ -140,9 +192,7 @@ impl PreparedRay {
         let mut v = ax * cy - ay * cx;
         let mut w = bx * ay - by * ax;
         if u == 0.0 || v == 0.0 || w == 0.0 {
-            let f = |p: f32, q: f32, r: f32, s: f32| {
-                ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32
-            };
+            let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
             u = f(cx, by, cy, bx);
             v = f(ax, cy, ay, cx);
             w = f(bx, ay, by, ax);
@@ -163,11 +213,7 @@ impl PreparedRay {
             return None;
         }
         let inv = 1.0 / det;
-        Some(TriangleHit {
-            t,
-            u: v * inv,
-            v: w * inv,
-        })
+        Some(TriangleHit { t, u: v * inv, v: w * inv })
     }
 }
 
@@ -176,26 +222,16 @@ mod tests {
     use super::*;
 
     fn tri() -> Triangle {
-        Triangle::new(
-            Vec3::new(0.0, 0.0, 1.0),
-            Vec3::new(1.0, 0.0, 1.0),
-            Vec3::new(0.0, 1.0, 1.0),
-        )
+        Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 1.0))
     }
 
     #[test]
     fn hits_from_both_sides_with_unnormalized_direction() {
-        let front = PreparedRay::new(&Ray::new(
-            Vec3::new(0.25, 0.25, 0.0),
-            Vec3::new(0.0, 0.0, 4.0),
-        ));
+        let front = PreparedRay::new(&Ray::new(Vec3::new(0.25, 0.25, 0.0), Vec3::new(0.0, 0.0, 4.0)));
         let h = front.intersect(&tri(), 0.0, f32::INFINITY).unwrap();
         assert_eq!(h.t, 0.25);
         assert!((h.u - 0.25).abs() < 1e-6 && (h.v - 0.25).abs() < 1e-6);
-        let back = PreparedRay::new(&Ray::new(
-            Vec3::new(0.25, 0.25, 3.0),
-            Vec3::new(0.0, 0.0, -1.0),
-        ));
+        let back = PreparedRay::new(&Ray::new(Vec3::new(0.25, 0.25, 3.0), Vec3::new(0.0, 0.0, -1.0)));
         assert_eq!(back.intersect(&tri(), 0.0, f32::INFINITY).unwrap().t, 2.0);
     }
 
@@ -210,37 +246,19 @@ mod tests {
     #[test]
     fn shared_edge_does_not_leak() {
         // Two triangles sharing the diagonal of the unit square; rays along the diagonal.
-        let t1 = Triangle::new(
-            Vec3::new(0.0, 0.0, 1.0),
-            Vec3::new(1.0, 0.0, 1.0),
-            Vec3::new(1.0, 1.0, 1.0),
-        );
-        let t2 = Triangle::new(
-            Vec3::new(0.0, 0.0, 1.0),
-            Vec3::new(1.0, 1.0, 1.0),
-            Vec3::new(0.0, 1.0, 1.0),
-        );
+        let t1 = Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(1.0, 1.0, 1.0));
+        let t2 = Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 1.0, 1.0), Vec3::new(0.0, 1.0, 1.0));
         for i in 1..100 {
             let s = i as f32 / 100.0;
-            let r = PreparedRay::new(&Ray::new(
-                Vec3::new(s, s, 0.0),
-                Vec3::new(0.001, -0.002, 1.0),
-            ));
-            let hits = [&t1, &t2]
-                .iter()
-                .filter(|t| r.intersect(t, 0.0, f32::INFINITY).is_some())
-                .count();
+            let r = PreparedRay::new(&Ray::new(Vec3::new(s, s, 0.0), Vec3::new(0.001, -0.002, 1.0)));
+            let hits = [&t1, &t2].iter().filter(|t| r.intersect(t, 0.0, f32::INFINITY).is_some()).count();
             assert!(hits >= 1, "ray {i} slipped through the shared edge");
         }
     }
 
     #[test]
     fn zero_area_triangles_are_recognized() {
-        let flat = Triangle::new(
-            Vec3::ZERO,
-            Vec3::new(1.0, 1.0, 1.0),
-            Vec3::new(2.0, 2.0, 2.0),
-        );
+        let flat = Triangle::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), Vec3::new(2.0, 2.0, 2.0));
         assert!(flat.is_degenerate());
         let point = Triangle::new(Vec3::ONE, Vec3::ONE, Vec3::ONE);
         assert!(point.is_degenerate());

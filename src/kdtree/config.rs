@@ -44,16 +44,12 @@ impl FromStr for Strategy {
             "endpoints" => Ok(Strategy::Endpoints),
             "uniform" => Ok(Strategy::Uniform { samples: 100 }),
             _ => {
-                let samples = s.strip_prefix("uniform:").ok_or_else(|| {
-                    format!(
-                        "unknown strategy '{s}' (expected sah, endpoints, uniform or uniform:N)"
-                    )
-                })?;
+                let samples = s
+                    .strip_prefix("uniform:")
+                    .ok_or_else(|| format!("unknown strategy '{s}' (expected sah, endpoints, uniform or uniform:N)"))?;
                 match samples.parse::<u32>() {
                     Ok(n) if n > 0 => Ok(Strategy::Uniform { samples: n }),
-                    _ => Err(format!(
-                        "bad sample count in '{s}': expected a whole number of at least 1"
-                    )),
+                    _ => Err(format!("bad sample count in '{s}': expected a whole number of at least 1")),
                 }
             }
         }
@@ -106,20 +102,12 @@ impl Default for BuildConfig {
 impl BuildConfig {
     /// The default level limit for `n` triangles: `round(8 + 1.3 log2 n)`.
     pub fn default_levels(n: usize) -> u32 {
-        if n <= 1 {
-            8
-        } else {
-            (8.0 + 1.3 * (n as f64).log2()).round() as u32
-        }
+        if n <= 1 { 8 } else { (8.0 + 1.3 * (n as f64).log2()).round() as u32 }
     }
 
     /// Levels actually allowed for `n` triangles, after defaults and the hard cap.
     pub fn levels_for(&self, n: usize) -> u32 {
-        let wanted = if self.max_depth == 0 {
-            Self::default_levels(n)
-        } else {
-            self.max_depth
-        };
+        let wanted = if self.max_depth == 0 { Self::default_levels(n) } else { self.max_depth };
         wanted.min(MAX_LEVELS)
     }
 
@@ -135,10 +123,7 @@ impl BuildConfig {
         finite_non_negative("cost_traversal", self.cost_traversal)?;
         finite_non_negative("cost_intersection", self.cost_intersection)?;
         if !(0.0..=1.0).contains(&self.empty_bonus) {
-            return Err(format!(
-                "empty_bonus must be between 0 and 1, got {}",
-                self.empty_bonus
-            ));
+            return Err(format!("empty_bonus must be between 0 and 1, got {}", self.empty_bonus));
         }
         if let Strategy::Uniform { samples: 0 } = self.strategy {
             return Err("uniform strategy needs at least 1 sample".into());

@@ -34,24 +34,11 @@ impl SahCost {
 
     /// Cost of a split; `area_*` are surface areas, `n_*` triangle counts on each side.
     #[inline]
-    pub fn split(
-        &self,
-        area_parent: f64,
-        area_left: f64,
-        area_right: f64,
-        n_left: usize,
-        n_right: usize,
-    ) -> f64 {
-        let bonus = if n_left == 0 || n_right == 0 {
-            1.0 - self.empty_bonus
-        } else {
-            1.0
-        };
+    pub fn split(&self, area_parent: f64, area_left: f64, area_right: f64, n_left: usize, n_right: usize) -> f64 {
+        let bonus = if n_left == 0 || n_right == 0 { 1.0 - self.empty_bonus } else { 1.0 };
         let inv = 1.0 / area_parent;
         self.traversal
-            + self.intersection
-                * bonus
-                * (area_left * inv * n_left as f64 + area_right * inv * n_right as f64)
+            + self.intersection * bonus * (area_left * inv * n_left as f64 + area_right * inv * n_right as f64)
     }
 
     /// Traversal cost constant.

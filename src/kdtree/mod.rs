@@ -28,7 +28,7 @@ pub use traverse::QueryStats;
 
 use crate::geometry::{Aabb, Triangle};
 use crate::mesh::Mesh;
-use build::{Builder, Prim};
+use build::{Builder, EventNode, Prim, PrimList};
 use std::time::Instant;
 
 /// A kd-tree over the triangles of a mesh.
@@ -65,14 +65,19 @@ impl KdTree {
             .iter()
             .enumerate()
             .filter(|(_, t)| !t.is_degenerate())
-            .map(|(i, t)| Prim {
-                tri: i as u32,
-                bounds: t.bounds(),
-            })
+            .map(|(i, t)| Prim { tri: i as u32, bounds: t.bounds() })
             .collect();
         let root_box = prims.iter().fold(Aabb::EMPTY, |b, p| b.union(&p.bounds));
         let builder = Builder::new(&triangles, config, prims.len());
-        let out = builder.build(root_box, prims);
+        let out = match config.strategy {
+            Strategy::Sah => builder.build(root_box, EventNode::new(&prims)),
+            Strategy::Endpoints => {
+                builder.build(root_box, PrimList { prims, candidates: build::Candidates::Endpoints })
+            }
+            Strategy::Uniform { samples } => {
+                builder.build(root_box, PrimList { prims, candidates: build::Candidates::Uniform(samples) })
+            }
+        };
         KdTree {
             nodes: out.nodes,
             bounds: out.bounds,

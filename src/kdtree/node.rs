@@ -38,27 +38,15 @@ impl Node {
     /// An internal node splitting at `axis = split`, whose right child is node `right`.
     #[inline]
     pub fn internal(axis: Axis, split: f32, right: u32) -> Node {
-        assert!(
-            axis < 3 && right <= Self::MAX_INDEX,
-            "kd-tree too large for 30-bit child indices"
-        );
-        Node {
-            payload: split.to_bits(),
-            flags: (right << 2) | axis as u32,
-        }
+        assert!(axis < 3 && right <= Self::MAX_INDEX, "kd-tree too large for 30-bit child indices");
+        Node { payload: split.to_bits(), flags: (right << 2) | axis as u32 }
     }
 
     /// A leaf referencing entries `first..first + count` of the primitive-index list.
     #[inline]
     pub fn leaf(first: u32, count: u32) -> Node {
-        assert!(
-            count <= Self::MAX_INDEX,
-            "kd-tree leaf too large for a 30-bit count"
-        );
-        Node {
-            payload: first,
-            flags: (count << 2) | LEAF_TAG,
-        }
+        assert!(count <= Self::MAX_INDEX, "kd-tree leaf too large for a 30-bit count");
+        Node { payload: first, flags: (count << 2) | LEAF_TAG }
     }
 
     /// True for a leaf.
@@ -117,20 +105,9 @@ impl Node {
 impl std::fmt::Debug for Node {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         if self.is_leaf() {
-            write!(
-                f,
-                "Leaf {{ first: {}, count: {} }}",
-                self.first(),
-                self.count()
-            )
+            write!(f, "Leaf {{ first: {}, count: {} }}", self.first(), self.count())
         } else {
-            write!(
-                f,
-                "Internal {{ axis: {}, split: {}, right: {} }}",
-                self.axis(),
-                self.split(),
-                self.right_child()
-            )
+            write!(f, "Internal {{ axis: {}, split: {}, right: {} }}", self.axis(), self.split(), self.right_child())
         }
     }
 }

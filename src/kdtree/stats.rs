@@ -59,11 +59,7 @@ impl KdTree {
         };
         let mut depth_sum = 0u64;
         self.walk_cells(|_, node, depth, cell| {
-            let weight = if root_area > 0.0 {
-                cell.surface_area() / root_area
-            } else {
-                1.0
-            };
+            let weight = if root_area > 0.0 { cell.surface_area() / root_area } else { 1.0 };
             if node.is_leaf() {
                 let n = node.count() as usize;
                 s.leaves += 1;

@@ -98,11 +98,7 @@ impl TraversalRay {
             }
             let near = (b.min[a] - self.origin[a]) * self.inv_dir[a];
             let far = (b.max[a] - self.origin[a]) * self.inv_dir[a];
-            let (near, far) = if near <= far {
-                (near, far)
-            } else {
-                (far, near)
-            };
+            let (near, far) = if near <= far { (near, far) } else { (far, near) };
             t0 = t0.max(near - self.pad_at(near));
             t1 = t1.min(far + self.pad_at(far));
         }
@@ -147,11 +143,7 @@ impl KdTree {
         let tr = TraversalRay::new(ray, self.scene_scale);
         let (mut t0, mut t1) = tr.clip(&self.root_box, ray.tmin, ray.tmax)?;
         let prepared = PreparedRay::new(ray);
-        let dir_negative = [
-            ray.direction.x < 0.0,
-            ray.direction.y < 0.0,
-            ray.direction.z < 0.0,
-        ];
+        let dir_negative = [ray.direction.x < 0.0, ray.direction.y < 0.0, ray.direction.z < 0.0];
 
         let mut best: Option<Hit> = None;
         let mut best_t = ray.tmax;
@@ -166,11 +158,7 @@ impl KdTree {
                 let split = node.split();
                 let left = node_index + 1;
                 let right = node.right_child();
-                let (first, second) = if dir_negative[axis] {
-                    (right, left)
-                } else {
-                    (left, right)
-                };
+                let (first, second) = if dir_negative[axis] { (right, left) } else { (left, right) };
                 let t_split = (split - tr.origin[axis]) * tr.inv_dir[axis];
                 if t_split.abs() < f32::INFINITY {
                     let pad = tr.pad_at(t_split);
@@ -179,11 +167,7 @@ impl KdTree {
                     } else if t_split + pad < t0 {
                         node_index = second;
                     } else {
-                        stack[stack_len] = StackEntry {
-                            node: second,
-                            tmin: t0.max(t_split - pad),
-                            tmax: t1,
-                        };
+                        stack[stack_len] = StackEntry { node: second, tmin: t0.max(t_split - pad), tmax: t1 };
                         stack_len += 1;
                         node_index = first;
                         t1 = t1.min(t_split + pad);
@@ -193,11 +177,7 @@ impl KdTree {
                     node_index = if tr.origin[axis] < split { left } else { right };
                 } else {
                     // In the plane, or so nearly parallel that the distance overflowed: both.
-                    stack[stack_len] = StackEntry {
-                        node: second,
-                        tmin: t0,
-                        tmax: t1,
-                    };
+                    stack[stack_len] = StackEntry { node: second, tmin: t0, tmax: t1 };
                     stack_len += 1;
                     node_index = first;
                 }
@@ -207,24 +187,13 @@ impl KdTree {
             let entries = &self.indices[node.triangle_range()];
             rec.tests(entries.len() as u32);
             for &tri in entries {
-                if let Some(h) = prepared.intersect(&self.triangles[tri as usize], ray.tmin, best_t)
-                {
+                if let Some(h) = prepared.intersect(&self.triangles[tri as usize], ray.tmin, best_t) {
                     if ANY_HIT {
-                        return Some(Hit {
-                            triangle: tri,
-                            t: h.t,
-                            u: h.u,
-                            v: h.v,
-                        });
+                        return Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
                     }
                     if Hit::beats(h.t, tri, &best) {
                         best_t = h.t;
-                        best = Some(Hit {
-                            triangle: tri,
-                            t: h.t,
-                            u: h.u,
-                            v: h.v,
-                        });
+                        best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
                     }
                 }
             }

@@ -31,10 +31,7 @@ pub enum MeshError {
 impl MeshError {
     /// An [`MeshError::Invalid`] for `path`.
     pub fn invalid(path: &Path, message: impl Into<String>) -> MeshError {
-        MeshError::Invalid {
-            path: path.to_path_buf(),
-            message: message.into(),
-        }
+        MeshError::Invalid { path: path.to_path_buf(), message: message.into() }
     }
 }
 
@@ -65,9 +62,7 @@ impl Mesh {
         let n = positions.len();
         for (t, tri) in indices.iter().enumerate() {
             if let Some(&bad) = tri.iter().find(|&&i| i as usize >= n) {
-                return Err(format!(
-                    "triangle {t} uses vertex index {bad}, but there are only {n} vertices"
-                ));
+                return Err(format!("triangle {t} uses vertex index {bad}, but there are only {n} vertices"));
             }
         }
         Ok(Mesh { positions, indices })
@@ -76,9 +71,7 @@ impl Mesh {
     /// A mesh made of independent triangles (three fresh vertices each).
     pub fn from_triangles(triangles: &[Triangle]) -> Result<Mesh, String> {
         let positions = triangles.iter().flat_map(|t| [t.a, t.b, t.c]).collect();
-        let indices = (0..triangles.len() as u32)
-            .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
-            .collect();
+        let indices = (0..triangles.len() as u32).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
         Mesh::new(positions, indices)
     }
 
@@ -105,11 +98,7 @@ impl Mesh {
     /// The corners of triangle `i`.
     pub fn triangle(&self, i: usize) -> Triangle {
         let [a, b, c] = self.indices[i];
-        Triangle::new(
-            self.positions[a as usize],
-            self.positions[b as usize],
-            self.positions[c as usize],
-        )
+        Triangle::new(self.positions[a as usize], self.positions[b as usize], self.positions[c as usize])
     }
 
     /// All triangles in order.
@@ -119,7 +108,6 @@ impl Mesh {
 
     /// The box around all vertices used by triangles (unused vertices do not count).
     pub fn bounds(&self) -> Aabb {
-        self.triangles()
-            .fold(Aabb::EMPTY, |b, t| b.union(&t.bounds()))
+        self.triangles().fold(Aabb::EMPTY, |b, t| b.union(&t.bounds()))
     }
 }

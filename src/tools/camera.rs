@@ -30,20 +30,12 @@ impl Camera {
         let (center, radius) = if bounds.is_empty() {
             (Vec3::ZERO, 1.0)
         } else {
-            (
-                bounds.center(),
-                (bounds.extent().length() * 0.5).max(f32::MIN_POSITIVE),
-            )
+            (bounds.center(), (bounds.extent().length() * 0.5).max(f32::MIN_POSITIVE))
         };
         let fov_degrees = 45.0f32;
         let distance = radius / (fov_degrees.to_radians() * 0.5).sin() * 1.05;
         let view = Vec3::new(0.35, 0.3, 1.0).normalize();
-        Camera {
-            eye: center + view * distance,
-            target: center,
-            up: Vec3::Y,
-            fov_degrees,
-        }
+        Camera { eye: center + view * distance, target: center, up: Vec3::Y, fov_degrees }
     }
 
     /// The primary ray through the image point `(x, y)`, both in `0..1` (0,0 = top left), for

@@ -77,11 +77,7 @@ pub fn references_below(tree: &KdTree) -> Vec<u64> {
     // Children always come after their parent, so one backward pass suffices.
     for i in (0..nodes.len()).rev() {
         let n = &nodes[i];
-        below[i] = if n.is_leaf() {
-            n.count() as u64
-        } else {
-            below[i + 1] + below[n.right_child() as usize]
-        };
+        below[i] = if n.is_leaf() { n.count() as u64 } else { below[i + 1] + below[n.right_child() as usize] };
     }
     below
 }
@@ -104,24 +100,13 @@ fn subtree_size(tree: &KdTree, i: usize) -> usize {
 }
 
 /// Runs Graphviz `dot -T<format>` on `dot_path`, writing `out`.
-pub fn run_graphviz(
-    dot_path: &std::path::Path,
-    out: &std::path::Path,
-    format: &str,
-) -> anyhow::Result<()> {
-    let status = std::process::Command::new("dot")
-        .arg(format!("-T{format}"))
-        .arg(dot_path)
-        .arg("-o")
-        .arg(out)
-        .status();
+pub fn run_graphviz(dot_path: &std::path::Path, out: &std::path::Path, format: &str) -> anyhow::Result<()> {
+    let status = std::process::Command::new("dot").arg(format!("-T{format}")).arg(dot_path).arg("-o").arg(out).status();
     match status {
         Ok(s) if s.success() => Ok(()),
         Ok(s) => anyhow::bail!("Graphviz dot failed ({s})"),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            anyhow::bail!(
-                "Graphviz is not installed (on Debian or Ubuntu: apt-get install graphviz)"
-            )
+            anyhow::bail!("Graphviz is not installed (on Debian or Ubuntu: apt-get install graphviz)")
         }
         Err(e) => anyhow::bail!("cannot run Graphviz dot: {e}"),
     }

@@ -27,9 +27,7 @@ impl FromStr for RayKind {
             "camera" => Ok(RayKind::Camera),
             "random" => Ok(RayKind::Random),
             "diffuse" => Ok(RayKind::Diffuse),
-            _ => Err(format!(
-                "unknown ray kind '{s}' (expected camera, random or diffuse)"
-            )),
+            _ => Err(format!("unknown ray kind '{s}' (expected camera, random or diffuse)")),
         }
     }
 }
@@ -80,23 +78,12 @@ pub fn camera_rays(bounds: &Aabb, count: usize) -> Vec<Ray> {
     let camera = Camera::framing(bounds);
     let side = (count as f64).sqrt().ceil() as u32;
     (0..count as u64)
-        .map(|i| {
-            camera.pixel_ray(
-                (i % side as u64) as u32,
-                (i / side as u64) as u32,
-                side,
-                side,
-            )
-        })
+        .map(|i| camera.pixel_ray((i % side as u64) as u32, (i / side as u64) as u32, side, side))
         .collect()
 }
 
 fn random_rays(bounds: &Aabb, count: usize, rng: &mut Pcg64Mcg) -> Vec<Ray> {
-    let (center, half) = if bounds.is_empty() {
-        (Vec3::ZERO, Vec3::ONE)
-    } else {
-        (bounds.center(), bounds.extent())
-    };
+    let (center, half) = if bounds.is_empty() { (Vec3::ZERO, Vec3::ONE) } else { (bounds.center(), bounds.extent()) };
     (0..count)
         .map(|_| {
             let u = Vec3::new(rng.r#gen(), rng.r#gen(), rng.r#gen()) * 2.0 - Vec3::ONE;
@@ -122,12 +109,7 @@ fn cosine_hemisphere(n: Vec3, rng: &mut Pcg64Mcg) -> Vec3 {
     (t * x + b * y + n * z).normalize()
 }
 
-fn diffuse_rays(
-    engine: &dyn Intersector,
-    bounds: &Aabb,
-    count: usize,
-    rng: &mut Pcg64Mcg,
-) -> Result<Vec<Ray>, String> {
+fn diffuse_rays(engine: &dyn Intersector, bounds: &Aabb, count: usize, rng: &mut Pcg64Mcg) -> Result<Vec<Ray>, String> {
     let camera = Camera::framing(bounds);
     // Origins are lifted off the surface by a tiny fraction of the scene so that the bounce
     // does not hit its own triangle at t = 0.
@@ -140,9 +122,7 @@ fn diffuse_rays(
         if attempts > 64 * count.max(1024) {
             return Err("too few camera rays hit the mesh to make diffuse rays".into());
         }
-        let primary: Vec<Ray> = (0..batch)
-            .map(|_| camera.ray(rng.r#gen(), rng.r#gen(), 1.0))
-            .collect();
+        let primary: Vec<Ray> = (0..batch).map(|_| camera.ray(rng.r#gen(), rng.r#gen(), 1.0)).collect();
         let hits = engine.intersect_all(&primary);
         for (ray, hit) in primary.iter().zip(hits) {
             let Some(hit) = hit else { continue };

@@ -26,21 +26,13 @@ pub const MISS: u32 = u32::MAX;
 /// ```
 pub fn decode_rays(bytes: &[u8]) -> Result<Vec<Ray>> {
     if bytes.len() % RAY_BYTES != 0 {
-        bail!(
-            "size {} bytes is not a multiple of {RAY_BYTES} (one ray is 8 little-endian f32)",
-            bytes.len()
-        );
+        bail!("size {} bytes is not a multiple of {RAY_BYTES} (one ray is 8 little-endian f32)", bytes.len());
     }
     Ok(bytes
         .chunks_exact(RAY_BYTES)
         .map(|c| {
             let f = |i: usize| f32::from_le_bytes(c[4 * i..4 * i + 4].try_into().unwrap());
-            Ray {
-                origin: Vec3::new(f(0), f(1), f(2)),
-                tmin: f(3),
-                direction: Vec3::new(f(4), f(5), f(6)),
-                tmax: f(7),
-            }
+            Ray { origin: Vec3::new(f(0), f(1), f(2)), tmin: f(3), direction: Vec3::new(f(4), f(5), f(6)), tmax: f(7) }
         })
         .collect())
 }
@@ -49,16 +41,7 @@ pub fn decode_rays(bytes: &[u8]) -> Result<Vec<Ray>> {
 pub fn encode_rays(rays: &[Ray]) -> Vec<u8> {
     let mut out = Vec::with_capacity(rays.len() * RAY_BYTES);
     for r in rays {
-        for v in [
-            r.origin.x,
-            r.origin.y,
-            r.origin.z,
-            r.tmin,
-            r.direction.x,
-            r.direction.y,
-            r.direction.z,
-            r.tmax,
-        ] {
+        for v in [r.origin.x, r.origin.y, r.origin.z, r.tmin, r.direction.x, r.direction.y, r.direction.z, r.tmax] {
             out.extend_from_slice(&v.to_le_bytes());
         }
     }
@@ -90,10 +73,7 @@ pub fn encode_hits(hits: &[Option<Hit>]) -> Vec<u8> {
 /// Decodes hit records into `(triangle, t)` pairs, `None` for a miss.
 pub fn decode_hits(bytes: &[u8]) -> Result<Vec<Option<(u32, f32)>>> {
     if bytes.len() % HIT_BYTES != 0 {
-        bail!(
-            "size {} bytes is not a multiple of {HIT_BYTES}",
-            bytes.len()
-        );
+        bail!("size {} bytes is not a multiple of {HIT_BYTES}", bytes.len());
     }
     Ok(bytes
         .chunks_exact(HIT_BYTES)
@@ -111,8 +91,6 @@ pub fn write_hits(path: &Path, hits: &[Option<Hit>]) -> Result<()> {
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut f = std::fs::File::create(path)
-        .with_context(|| format!("{}: cannot create", path.display()))?;
-    f.write_all(bytes)
-        .with_context(|| format!("{}: cannot write", path.display()))
+    let mut f = std::fs::File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
+    f.write_all(bytes).with_context(|| format!("{}: cannot write", path.display()))
 }

@@ -28,9 +28,7 @@ impl std::str::FromStr for Shade {
             "ao" => Ok(Shade::Ao(16)),
             _ => match s.strip_prefix("ao:").map(str::parse::<u32>) {
                 Some(Ok(n)) if n > 0 => Ok(Shade::Ao(n)),
-                _ => Err(format!(
-                    "unknown shading '{s}' (expected normal, diffuse, ao or ao:N)"
-                )),
+                _ => Err(format!("unknown shading '{s}' (expected normal, diffuse, ao or ao:N)")),
             },
         }
     }
@@ -51,9 +49,7 @@ impl std::str::FromStr for Heatmap {
         match s {
             "nodes" => Ok(Heatmap::Nodes),
             "triangles" => Ok(Heatmap::Triangles),
-            _ => Err(format!(
-                "unknown heatmap '{s}' (expected nodes or triangles)"
-            )),
+            _ => Err(format!("unknown heatmap '{s}' (expected nodes or triangles)")),
         }
     }
 }
@@ -72,17 +68,12 @@ pub struct Image {
 impl Image {
     /// Writes the image as PNG.
     pub fn write_png(&self, path: &Path) -> Result<()> {
-        let file = std::fs::File::create(path)
-            .with_context(|| format!("{}: cannot create", path.display()))?;
+        let file = std::fs::File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
         let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), self.width, self.height);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder
-            .write_header()
-            .with_context(|| format!("{}", path.display()))?;
-        writer
-            .write_image_data(&self.rgb)
-            .with_context(|| format!("{}: cannot write", path.display()))
+        let mut writer = encoder.write_header().with_context(|| format!("{}", path.display()))?;
+        writer.write_image_data(&self.rgb).with_context(|| format!("{}: cannot write", path.display()))
     }
 }
 
@@ -100,12 +91,7 @@ pub struct View {
 const BACKGROUND: [u8; 3] = [30, 30, 38];
 
 /// Renders the view with `engine`; `on_row` is called once per finished row (for progress).
-pub fn render(
-    engine: &dyn Intersector,
-    view: &View,
-    shade: Shade,
-    on_row: &(dyn Fn() + Sync),
-) -> Image {
+pub fn render(engine: &dyn Intersector, view: &View, shade: Shade, on_row: &(dyn Fn() + Sync)) -> Image {
     // Secondary rays are lifted off surfaces by a fraction of this distance.
     let scale = view.target_distance().max(f32::MIN_POSITIVE);
     let rgb = rows(view, on_row, |ray| {
@@ -114,28 +100,17 @@ pub fn render(
         };
         shade_hit(engine, ray, &hit, shade, scale)
     });
-    Image {
-        width: view.width,
-        height: view.height,
-        rgb,
-    }
+    Image { width: view.width, height: view.height, rgb }
 }
 
 /// A false-colour image of the per-pixel traversal cost, and the largest count (the top of the
 /// colour scale, whose bottom is 0). A legend strip runs along the bottom rows.
-pub fn heatmap(
-    tree: &KdTree,
-    view: &View,
-    kind: Heatmap,
-    on_row: &(dyn Fn() + Sync),
-) -> (Image, u64) {
+pub fn heatmap(tree: &KdTree, view: &View, kind: Heatmap, on_row: &(dyn Fn() + Sync)) -> (Image, u64) {
     let w = view.width as usize;
     let counts: Vec<u64> = (0..view.height as usize * w)
         .into_par_iter()
         .map(|i| {
-            let ray =
-                view.camera
-                    .pixel_ray((i % w) as u32, (i / w) as u32, view.width, view.height);
+            let ray = view.camera.pixel_ray((i % w) as u32, (i / w) as u32, view.width, view.height);
             let (_, stats) = tree.intersect_with_stats(&ray);
             if (i + 1) % w == 0 {
                 on_row();
@@ -147,38 +122,21 @@ pub fn heatmap(
         })
         .collect();
     let max = counts.iter().copied().max().unwrap_or(0).max(1);
-    let mut rgb: Vec<u8> = counts
-        .iter()
-        .flat_map(|&c| colour_scale(c as f32 / max as f32))
-        .collect();
-    let legend_rows = (view.height as usize / 40)
-        .clamp(1, 16)
-        .min(view.height as usize);
+    let mut rgb: Vec<u8> = counts.iter().flat_map(|&c| colour_scale(c as f32 / max as f32)).collect();
+    let legend_rows = (view.height as usize / 40).clamp(1, 16).min(view.height as usize);
     for y in view.height as usize - legend_rows..view.height as usize {
         for x in 0..w {
             let c = colour_scale(x as f32 / (w.max(2) - 1) as f32);
             rgb[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&c);
         }
     }
-    (
-        Image {
-            width: view.width,
-            height: view.height,
-            rgb,
-        },
-        max,
-    )
+    (Image { width: view.width, height: view.height, rgb }, max)
 }
 
 /// The "inferno"-like scale from black through purple and orange to pale yellow, for `x` in 0..1.
 pub fn colour_scale(x: f32) -> [u8; 3] {
-    const STOPS: [[f32; 3]; 5] = [
-        [0.0, 0.0, 0.02],
-        [0.34, 0.06, 0.43],
-        [0.73, 0.21, 0.33],
-        [0.98, 0.55, 0.04],
-        [0.99, 1.0, 0.64],
-    ];
+    const STOPS: [[f32; 3]; 5] =
+        [[0.0, 0.0, 0.02], [0.34, 0.06, 0.43], [0.73, 0.21, 0.33], [0.98, 0.55, 0.04], [0.99, 1.0, 0.64]];
     let x = x.clamp(0.0, 1.0) * (STOPS.len() - 1) as f32;
     let i = (x as usize).min(STOPS.len() - 2);
     let f = x - i as f32;
@@ -189,18 +147,12 @@ pub fn colour_scale(x: f32) -> [u8; 3] {
     out
 }
 
-fn rows(
-    view: &View,
-    on_row: &(dyn Fn() + Sync),
-    pixel: impl Fn(&Ray) -> [u8; 3] + Sync,
-) -> Vec<u8> {
+fn rows(view: &View, on_row: &(dyn Fn() + Sync), pixel: impl Fn(&Ray) -> [u8; 3] + Sync) -> Vec<u8> {
     let w = view.width as usize;
     let mut rgb = vec![0u8; w * view.height as usize * 3];
     rgb.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
         for x in 0..w {
-            let ray = view
-                .camera
-                .pixel_ray(x as u32, y as u32, view.width, view.height);
+            let ray = view.camera.pixel_ray(x as u32, y as u32, view.width, view.height);
             row[x * 3..x * 3 + 3].copy_from_slice(&pixel(&ray));
         }
         on_row();
@@ -239,8 +191,7 @@ fn shade_hit(engine: &dyn Intersector, ray: &Ray, hit: &Hit, shade: Shade, scale
                     let (u, v) = (halton(i + 1, 2), halton(i + 1, 3));
                     let r = u.sqrt();
                     let phi = std::f32::consts::TAU * v;
-                    let d =
-                        t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u).max(0.0).sqrt();
+                    let d = t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u).max(0.0).sqrt();
                     !engine.any_hit(&Ray::new(p, d).with_range(0.0, scale * 0.3))
                 })
                 .count();

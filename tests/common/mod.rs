@@ -7,22 +7,14 @@ use std::path::PathBuf;
 
 /// Path of a mesh in `../shared/models`, failing clearly when the folder is absent.
 pub fn shared_model(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/models")
-        .join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: these ignored tests need ../shared/models",
-        p.display()
-    );
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/models").join(name);
+    assert!(p.exists(), "{} is missing: these ignored tests need ../shared/models", p.display());
     p
 }
 
 /// Path of a mesh bundled in `assets/`.
 pub fn asset(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("assets")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets").join(name)
 }
 
 /// Checks every structural invariant of a tree; returns the first violation.
@@ -72,14 +64,10 @@ pub fn check_structure(tree: &KdTree, mesh: &Mesh, config: &BuildConfig) -> Resu
             let parent_tris = distinct(tree, i);
             for c in [l, r] {
                 if distinct(tree, c) >= parent_tris {
-                    result = Err(format!(
-                        "node {i}: child {c} is not smaller than its parent"
-                    ));
+                    result = Err(format!("node {i}: child {c} is not smaller than its parent"));
                 }
                 if !config.allow_empty_leaves && below[c] == 0 {
-                    result = Err(format!(
-                        "node {i}: empty child {c} with empty leaves disallowed"
-                    ));
+                    result = Err(format!("node {i}: empty child {c} with empty leaves disallowed"));
                 }
                 if !bounds[i].contains_box(&bounds[c]) {
                     result = Err(format!("node {i}: bounds do not contain child {c}"));

@@ -1,10 +1,17 @@
 //! Building the tree: the recursion shared by all strategies, leaf creation and the
-//! depth-first node layout. How a node's split is chosen lives in the strategy modules.
+//! depth-first node layout. How a node's split is found, and how its triangles are handed to
+//! its children, lives in the strategy modules behind [`NodeWork`]:
+//! `planes` (uniform samples and end points over plain reference lists) and `sweep`
+//! (the O(N log N) event sweep with perfect splits).
 
 mod planes;
+mod sweep;
+
+pub(crate) use planes::{Candidates, PrimList};
+pub(crate) use sweep::EventNode;
 
 use super::cost::SahCost;
-use super::{BuildConfig, Node, Strategy};
+use super::{BuildConfig, Node};
 use crate::geometry::{Aabb, Axis, Triangle};
 
 /// A triangle reference inside a node: which triangle, and the part of its box inside the node.
@@ -20,6 +27,20 @@ pub(crate) struct Split {
     pub axis: Axis,
     pub position: f32,
     pub cost: f64,
+    /// Where triangles lying in the plane go (the event sweep picks the cheaper side).
+    pub planar_left: bool,
+}
+
+/// The triangles of one node in the form a strategy works on.
+pub(crate) trait NodeWork: Sized + Send {
+    /// Number of triangles in the node.
+    fn len(&self) -> usize;
+    /// The cheapest admissible split, whatever its cost relative to a leaf.
+    fn find_split(&self, builder: &Builder, cell: &Aabb) -> Option<Split>;
+    /// Hands the triangles to the two children.
+    fn split(self, builder: &Builder, split: &Split, left_cell: &Aabb, right_cell: &Aabb) -> (Self, Self);
+    /// Triangle indices of the node, for a leaf.
+    fn triangles(&self) -> Vec<u32>;
 }
 
 /// Which side(s) of the plane `axis = position` a reference with box `[lo, hi]` goes to.
@@ -28,10 +49,7 @@ pub(crate) struct Split {
 /// left. Every strategy counts and partitions with this one rule, so counts and children agree.
 #[inline]
 pub(crate) fn sides(lo: f32, hi: f32, position: f32) -> (bool, bool) {
-    (
-        lo < position || (lo == position && hi == position),
-        hi > position,
-    )
+    (lo < position || (lo == position && hi == position), hi > position)
 }
 
 /// Nodes, bounds and indices of a (sub)tree laid out depth first.
@@ -47,12 +65,7 @@ impl Subtree {
     fn append(&mut self, other: Subtree) {
         let node_offset = self.nodes.len() as u32;
         let index_offset = self.indices.len() as u32;
-        self.nodes.extend(
-            other
-                .nodes
-                .into_iter()
-                .map(|n| n.relocated(node_offset, index_offset)),
-        );
+        self.nodes.extend(other.nodes.into_iter().map(|n| n.relocated(node_offset, index_offset)));
         self.bounds.extend(other.bounds);
         self.indices.extend(other.indices);
     }
@@ -71,44 +84,34 @@ pub(crate) struct Builder<'a> {
 
 impl<'a> Builder<'a> {
     pub fn new(triangles: &'a [Triangle], config: &BuildConfig, usable: usize) -> Builder<'a> {
-        Builder {
-            triangles,
-            config: *config,
-            cost: SahCost::new(config),
-            levels: config.levels_for(usable),
-        }
+        Builder { triangles, config: *config, cost: SahCost::new(config), levels: config.levels_for(usable) }
     }
 
-    /// Builds the whole tree over `prims` inside `cell`.
-    pub fn build(&self, cell: Aabb, prims: Vec<Prim>) -> Subtree {
+    /// Builds the whole tree over `work` inside `cell`.
+    pub fn build<W: NodeWork>(&self, cell: Aabb, work: W) -> Subtree {
+        self.subtree(cell, work, 0)
+    }
+
+    fn subtree<W: NodeWork>(&self, cell: Aabb, work: W, depth: u32) -> Subtree {
         let mut out = Subtree::default();
-        self.build_node(&mut out, cell, prims, 0);
+        self.build_node(&mut out, cell, work, depth);
         out
     }
 
-    fn subtree(&self, cell: Aabb, prims: Vec<Prim>, depth: u32) -> Subtree {
-        let mut out = Subtree::default();
-        self.build_node(&mut out, cell, prims, depth);
-        out
-    }
-
-    fn build_node(&self, out: &mut Subtree, cell: Aabb, prims: Vec<Prim>, depth: u32) {
-        let split = self.choose_split(&cell, &prims, depth);
+    fn build_node<W: NodeWork>(&self, out: &mut Subtree, cell: Aabb, work: W, depth: u32) {
+        let split = self.choose_split(&cell, &work, depth);
         let Some(split) = split else {
-            self.make_leaf(out, &prims);
+            self.make_leaf(out, work.triangles());
             return;
         };
         let (left_cell, right_cell) = cell.split(split.axis, split.position);
-        let (left, right) = partition(&prims, split, &left_cell, &right_cell);
-        drop(prims);
+        let (left, right) = work.split(self, &split, &left_cell, &right_cell);
         let me = out.nodes.len();
         out.nodes.push(Node::leaf(0, 0)); // placeholder until the right child's index is known
         out.bounds.push(Aabb::EMPTY);
         let right_index = if left.len() + right.len() >= PARALLEL_MIN_PRIMS {
-            let (l, r) = rayon::join(
-                || self.subtree(left_cell, left, depth + 1),
-                || self.subtree(right_cell, right, depth + 1),
-            );
+            let (l, r) =
+                rayon::join(|| self.subtree(left_cell, left, depth + 1), || self.subtree(right_cell, right, depth + 1));
             out.append(l);
             let right_index = out.nodes.len();
             out.append(r);
@@ -124,32 +127,22 @@ impl<'a> Builder<'a> {
     }
 
     /// The cheapest split of the node, or `None` when it should become a leaf.
-    fn choose_split(&self, cell: &Aabb, prims: &[Prim], depth: u32) -> Option<Split> {
-        let n = prims.len();
-        if n <= self.config.min_triangles as usize
-            || depth + 1 >= self.levels
-            || cell.surface_area() <= 0.0
-        {
+    fn choose_split<W: NodeWork>(&self, cell: &Aabb, work: &W, depth: u32) -> Option<Split> {
+        let n = work.len();
+        if n <= self.config.min_triangles as usize || depth + 1 >= self.levels || cell.surface_area() <= 0.0 {
             return None;
         }
-        let split = match self.config.strategy {
-            Strategy::Uniform { samples } => {
-                planes::best_split(self, cell, prims, planes::Candidates::Uniform(samples))
-            }
-            Strategy::Endpoints | Strategy::Sah => {
-                planes::best_split(self, cell, prims, planes::Candidates::Endpoints)
-            }
-        }?;
+        let split = work.find_split(self, cell)?;
         (split.cost < self.cost.leaf(n)).then_some(split)
     }
 
-    fn make_leaf(&self, out: &mut Subtree, prims: &[Prim]) {
+    fn make_leaf(&self, out: &mut Subtree, mut triangles: Vec<u32>) {
+        // Ascending order keeps leaves identical however the build was scheduled.
+        triangles.sort_unstable();
         let first = out.indices.len() as u32;
-        out.indices.extend(prims.iter().map(|p| p.tri));
-        let bounds = prims.iter().fold(Aabb::EMPTY, |b, p| {
-            b.union(&self.triangles[p.tri as usize].bounds())
-        });
-        out.nodes.push(Node::leaf(first, prims.len() as u32));
+        let bounds = triangles.iter().fold(Aabb::EMPTY, |b, &t| b.union(&self.triangles[t as usize].bounds()));
+        out.nodes.push(Node::leaf(first, triangles.len() as u32));
+        out.indices.extend(triangles);
         out.bounds.push(bounds);
     }
 
@@ -161,53 +154,8 @@ impl<'a> Builder<'a> {
 
     /// SAH cost of splitting `cell` at `axis = position` with these counts.
     #[inline]
-    pub fn split_cost(
-        &self,
-        cell: &Aabb,
-        axis: Axis,
-        position: f32,
-        n_left: usize,
-        n_right: usize,
-    ) -> f64 {
+    pub fn split_cost(&self, cell: &Aabb, axis: Axis, position: f32, n_left: usize, n_right: usize) -> f64 {
         let (l, r) = cell.split(axis, position);
-        self.cost.split(
-            cell.surface_area(),
-            l.surface_area(),
-            r.surface_area(),
-            n_left,
-            n_right,
-        )
+        self.cost.split(cell.surface_area(), l.surface_area(), r.surface_area(), n_left, n_right)
     }
-}
-
-/// Splits the references of a node into those of its two children, clipping each box to its
-/// child's cell. Order is kept, so leaves list triangles in a deterministic order.
-fn partition(
-    prims: &[Prim],
-    split: Split,
-    left_cell: &Aabb,
-    right_cell: &Aabb,
-) -> (Vec<Prim>, Vec<Prim>) {
-    let mut left = Vec::with_capacity(prims.len() / 2 + 1);
-    let mut right = Vec::with_capacity(prims.len() / 2 + 1);
-    for p in prims {
-        let (to_left, to_right) = sides(
-            p.bounds.min[split.axis],
-            p.bounds.max[split.axis],
-            split.position,
-        );
-        if to_left {
-            left.push(Prim {
-                tri: p.tri,
-                bounds: p.bounds.intersection(left_cell),
-            });
-        }
-        if to_right {
-            right.push(Prim {
-                tri: p.tri,
-                bounds: p.bounds.intersection(right_cell),
-            });
-        }
-    }
-    (left, right)
 }

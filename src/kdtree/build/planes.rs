@@ -4,8 +4,47 @@
 //! the counts on each side of any candidate plane then come from binary searches, so a node
 //! with `n` references costs `O(n log n)` whatever the number of candidates.
 
-use super::{Builder, Prim, Split};
+use super::{Builder, NodeWork, Prim, Split, sides};
 use crate::geometry::{AXES, Aabb, Axis};
+
+/// A node's triangles as a plain list of references, for the `Uniform` and `Endpoints`
+/// strategies.
+pub(crate) struct PrimList {
+    pub prims: Vec<Prim>,
+    pub candidates: Candidates,
+}
+
+impl NodeWork for PrimList {
+    fn len(&self) -> usize {
+        self.prims.len()
+    }
+
+    fn find_split(&self, builder: &Builder, cell: &Aabb) -> Option<Split> {
+        best_split(builder, cell, &self.prims, self.candidates)
+    }
+
+    /// Clips each reference box to its child's cell (box against box, not the triangle:
+    /// that refinement is the event sweep's "perfect splits"). Order is kept.
+    fn split(self, _: &Builder, split: &Split, left_cell: &Aabb, right_cell: &Aabb) -> (Self, Self) {
+        let mut left = Vec::with_capacity(self.prims.len() / 2 + 1);
+        let mut right = Vec::with_capacity(self.prims.len() / 2 + 1);
+        for p in &self.prims {
+            let (to_left, to_right) = sides(p.bounds.min[split.axis], p.bounds.max[split.axis], split.position);
+            if to_left {
+                left.push(Prim { tri: p.tri, bounds: p.bounds.intersection(left_cell) });
+            }
+            if to_right {
+                right.push(Prim { tri: p.tri, bounds: p.bounds.intersection(right_cell) });
+            }
+        }
+        let candidates = self.candidates;
+        (PrimList { prims: left, candidates }, PrimList { prims: right, candidates })
+    }
+
+    fn triangles(&self) -> Vec<u32> {
+        self.prims.iter().map(|p| p.tri).collect()
+    }
+}
 
 /// Which planes are tried.
 #[derive(Clone, Copy, Debug)]
@@ -28,11 +67,7 @@ struct AxisProfile {
 
 impl AxisProfile {
     fn new(prims: &[Prim], axis: Axis) -> AxisProfile {
-        let mut p = AxisProfile {
-            starts: Vec::new(),
-            ends: Vec::new(),
-            planars: Vec::new(),
-        };
+        let mut p = AxisProfile { starts: Vec::new(), ends: Vec::new(), planars: Vec::new() };
         for prim in prims {
             let (lo, hi) = (prim.bounds.min[axis], prim.bounds.max[axis]);
             if lo == hi {
@@ -56,20 +91,14 @@ impl AxisProfile {
         let ends_at_or_below = self.ends.partition_point(|&x| x <= s);
         let planars_at_or_below = self.planars.partition_point(|&x| x <= s);
         let left = starts_below + planars_at_or_below;
-        let right =
-            (self.ends.len() - ends_at_or_below) + (self.planars.len() - planars_at_or_below);
+        let right = (self.ends.len() - ends_at_or_below) + (self.planars.len() - planars_at_or_below);
         (left, right)
     }
 }
 
 /// The cheapest admissible split over all axes (x first, then y, then z; earlier wins ties),
 /// whatever its cost relative to a leaf.
-pub(crate) fn best_split(
-    builder: &Builder,
-    cell: &Aabb,
-    prims: &[Prim],
-    candidates: Candidates,
-) -> Option<Split> {
+fn best_split(builder: &Builder, cell: &Aabb, prims: &[Prim], candidates: Candidates) -> Option<Split> {
     let n = prims.len();
     let mut best: Option<Split> = None;
     for axis in AXES {
@@ -88,11 +117,7 @@ pub(crate) fn best_split(
             }
             let cost = builder.split_cost(cell, axis, s, nl, nr);
             if best.is_none_or(|b| cost < b.cost) {
-                best = Some(Split {
-                    axis,
-                    position: s,
-                    cost,
-                });
+                best = Some(Split { axis, position: s, cost, planar_left: true });
             }
         };
         match candidates {
@@ -103,13 +128,8 @@ pub(crate) fn best_split(
                 }
             }
             Candidates::Endpoints => {
-                let mut all: Vec<f32> = profile
-                    .starts
-                    .iter()
-                    .chain(&profile.ends)
-                    .chain(&profile.planars)
-                    .copied()
-                    .collect();
+                let mut all: Vec<f32> =
+                    profile.starts.iter().chain(&profile.ends).chain(&profile.planars).copied().collect();
                 all.sort_unstable_by(f32::total_cmp);
                 all.dedup();
                 for s in all {
