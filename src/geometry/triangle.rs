@@ -62,10 +62,8 @@ impl Triangle {
         }
         let mut b = Aabb::EMPTY;
         for p in &poly {
-            for axis in 0..3 {
-                b.min[axis] = b.min[axis].min(round_down(p[axis]));
-                b.max[axis] = b.max[axis].max(round_up(p[axis]));
-            }
+            b.min = b.min.min(Vec3::from_array(p.map(round_down)));
+            b.max = b.max.max(Vec3::from_array(p.map(round_up)));
         }
         let b = b.intersection(cell);
         (!b.is_empty()).then_some(b)
