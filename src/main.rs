@@ -1,1 +1,562 @@
-fn main() {}
+//! The `kdray` command line: a thin layer over the library.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use kdray::brute::BruteForce;
+use kdray::geometry::{Aabb, Ray, Vec3};
+use kdray::kdtree::{BuildConfig, KdTree, Strategy};
+use kdray::mesh::Mesh;
+use kdray::query::Intersector;
+use kdray::tools::camera::Camera;
+use kdray::tools::render::{Heatmap, Shade, View};
+use kdray::tools::{dot, rays, raysfile, render};
+use serde_json::json;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(name = "kdray", version, about = "Build kd-trees over triangle meshes and trace rays through them")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Build a tree over the bundled bunny, print its stats, render it and draw the tree.
+    Demo(DemoArgs),
+    /// Mesh and tree statistics.
+    Info(InfoArgs),
+    /// The whole tree as JSON.
+    Dump(DumpArgs),
+    /// Trace a file of rays and write the hits.
+    Trace(TraceArgs),
+    /// Generate a file of rays over a mesh.
+    Rays(RaysArgs),
+    /// The tree as a Graphviz graph (dot, or svg/png through Graphviz).
+    Dot(DotArgs),
+    /// Render the mesh, or a heatmap of the traversal cost, as PNG.
+    Render(RenderArgs),
+}
+
+/// The build flags every command that takes a mesh accepts.
+#[derive(Args, Clone)]
+struct BuildArgs {
+    /// Split strategy: sah, endpoints, uniform or uniform:N.
+    #[arg(long, default_value = "sah", value_parser = parse_strategy)]
+    strategy: Strategy,
+    /// Number of tree levels allowed (1 = one leaf; 0 = round(8 + 1.3 log2 N)).
+    #[arg(long, default_value_t = BuildConfig::default().max_depth)]
+    max_depth: u32,
+    /// A node with at most this many triangles becomes a leaf.
+    #[arg(long, default_value_t = BuildConfig::default().min_triangles)]
+    min_triangles: u32,
+    /// SAH cost of visiting a node.
+    #[arg(long, default_value_t = BuildConfig::default().cost_traversal)]
+    cost_traversal: f32,
+    /// SAH cost of one ray/triangle test.
+    #[arg(long, default_value_t = BuildConfig::default().cost_intersection)]
+    cost_intersection: f32,
+    /// Fraction of the cost forgiven for cutting off empty space (0..1).
+    #[arg(long, default_value_t = BuildConfig::default().empty_bonus)]
+    empty_bonus: f32,
+    /// Never create empty leaves.
+    #[arg(long)]
+    no_empty_leaves: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+fn parse_strategy(s: &str) -> Result<Strategy, String> {
+    s.parse()
+}
+
+impl BuildArgs {
+    fn config(&self) -> Result<BuildConfig> {
+        let config = BuildConfig {
+            strategy: self.strategy,
+            cost_traversal: self.cost_traversal,
+            cost_intersection: self.cost_intersection,
+            empty_bonus: self.empty_bonus,
+            max_depth: self.max_depth,
+            min_triangles: self.min_triangles,
+            allow_empty_leaves: !self.no_empty_leaves,
+        };
+        config.validate().map_err(anyhow::Error::msg)?;
+        Ok(config)
+    }
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    /// Folder for the pictures.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+#[derive(Args)]
+struct InfoArgs {
+    mesh: PathBuf,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+#[derive(Args)]
+struct DumpArgs {
+    mesh: PathBuf,
+    /// Print JSON (the only format).
+    #[arg(long, required = true)]
+    json: bool,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+#[derive(Args)]
+struct TraceArgs {
+    mesh: PathBuf,
+    /// Rays file: 32 bytes per ray, little-endian f32 ox oy oz tmin dx dy dz tmax.
+    #[arg(long)]
+    rays: PathBuf,
+    /// Hits file to write: 8 bytes per ray, u32 triangle (0xFFFFFFFF = miss) and f32 t.
+    #[arg(long)]
+    out: PathBuf,
+    /// Any-hit (shadow) queries instead of closest hit; t is 0 for a hit.
+    #[arg(long)]
+    any_hit: bool,
+    /// Write one JSON line per ray with its triangle tests and visited nodes.
+    #[arg(long)]
+    stats: Option<PathBuf>,
+    /// Trace this many times and report the fastest pass.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    repeat: u32,
+    /// Print a one-line JSON summary.
+    #[arg(long)]
+    json: bool,
+    /// Use the brute-force oracle instead of the tree.
+    #[arg(long)]
+    brute_force: bool,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+#[derive(Args)]
+struct RaysArgs {
+    mesh: PathBuf,
+    /// camera, random or diffuse.
+    #[arg(long, value_parser = parse_kind)]
+    kind: rays::RayKind,
+    /// Number of rays.
+    #[arg(long)]
+    count: usize,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output rays file.
+    #[arg(short = 'o', long = "out")]
+    out: PathBuf,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+fn parse_kind(s: &str) -> Result<rays::RayKind, String> {
+    s.parse()
+}
+
+#[derive(Args)]
+struct DotArgs {
+    mesh: PathBuf,
+    /// Output file.
+    #[arg(short = 'o', long = "out")]
+    out: PathBuf,
+    /// dot, svg or png (svg and png run Graphviz `dot`).
+    #[arg(long, default_value = "dot", value_parser = ["dot", "svg", "png"])]
+    format: String,
+    /// Draw only this many levels below the root.
+    #[arg(long)]
+    depth: Option<u32>,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    mesh: PathBuf,
+    /// Output PNG.
+    #[arg(short = 'o', long = "out")]
+    out: PathBuf,
+    #[arg(long, default_value_t = 640)]
+    width: u32,
+    #[arg(long, default_value_t = 480)]
+    height: u32,
+    /// Camera position (default: framing the mesh).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    eye: Option<Vec3>,
+    /// Point looked at (default: centre of the mesh).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    target: Option<Vec3>,
+    /// Up direction.
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    up: Option<Vec3>,
+    /// Vertical field of view in degrees.
+    #[arg(long)]
+    fov: Option<f32>,
+    /// normal, diffuse (with shadow rays), ao or ao:N (ambient occlusion, N rays per pixel).
+    #[arg(long, default_value = "diffuse", value_parser = parse_shade)]
+    shade: Shade,
+    /// Draw traversed nodes or triangle tests per pixel instead of shading.
+    #[arg(long, value_parser = parse_heatmap)]
+    heatmap: Option<Heatmap>,
+    /// Render with the brute-force oracle.
+    #[arg(long, conflicts_with = "heatmap")]
+    brute_force: bool,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+fn parse_vec3(s: &str) -> Result<Vec3, String> {
+    let v: Vec<f32> =
+        s.split(',').map(|p| p.trim().parse::<f32>()).collect::<Result<_, _>>().map_err(|e| format!("'{s}': {e}"))?;
+    match v[..] {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vec3::new(x, y, z)),
+        _ => Err(format!("'{s}': expected three finite numbers x,y,z")),
+    }
+}
+
+fn parse_shade(s: &str) -> Result<Shade, String> {
+    s.parse()
+}
+
+fn parse_heatmap(s: &str) -> Result<Heatmap, String> {
+    s.parse()
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => e.exit(), // --help and --version
+        Err(e) => {
+            eprintln!("kdray: {}", one_line(&e.to_string()));
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("kdray: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// Clap's multi-line message folded into one line, without the usage and help hints.
+fn one_line(message: &str) -> String {
+    message
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let threads = match &cli.command {
+        Command::Demo(a) => a.build.threads,
+        Command::Info(a) => a.build.threads,
+        Command::Dump(a) => a.build.threads,
+        Command::Trace(a) => a.build.threads,
+        Command::Rays(a) => a.build.threads,
+        Command::Dot(a) => a.build.threads,
+        Command::Render(a) => a.build.threads,
+    };
+    if let Some(t) = threads {
+        if t == 0 {
+            bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(t).build_global().context("cannot start the thread pool")?;
+    }
+    match cli.command {
+        Command::Demo(a) => demo(a),
+        Command::Info(a) => info(a),
+        Command::Dump(a) => dump(a),
+        Command::Trace(a) => trace(a),
+        Command::Rays(a) => make_rays(a),
+        Command::Dot(a) => draw_tree(a),
+        Command::Render(a) => render_image(a),
+    }
+}
+
+/// A spinner on stderr while `what` runs, shown only on a terminal.
+fn with_spinner<T>(message: String, what: impl FnOnce() -> T) -> T {
+    let bar = if std::io::stderr().is_terminal() { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
+    bar.set_message(message);
+    bar.enable_steady_tick(Duration::from_millis(100));
+    let out = what();
+    bar.finish_and_clear();
+    out
+}
+
+fn load(path: &Path) -> Result<Mesh> {
+    Ok(with_spinner(format!("loading {}", path.display()), || Mesh::load(path))?)
+}
+
+fn build(mesh: &Mesh, args: &BuildArgs) -> Result<KdTree> {
+    let config = args.config()?;
+    let message = format!("building a kd-tree over {} triangles ({})", mesh.triangle_count(), config.strategy);
+    Ok(with_spinner(message, || KdTree::build(mesh, &config)))
+}
+
+fn info(a: InfoArgs) -> Result<()> {
+    let mesh = load(&a.mesh)?;
+    let tree = build(&mesh, &a.build)?;
+    print_info(&mesh, &tree, a.json);
+    Ok(())
+}
+
+fn print_info(mesh: &Mesh, tree: &KdTree, as_json: bool) {
+    let s = tree.stats();
+    let mut value = serde_json::to_value(&s).expect("stats serialize");
+    value["vertices"] = json!(mesh.vertex_count());
+    value["strategy"] = json!(tree.config().strategy.to_string());
+    value["max_levels"] = json!(tree.config().levels_for(mesh.triangle_count()));
+    if as_json {
+        println!("{value}");
+        return;
+    }
+    println!("triangles           {}", s.triangles);
+    println!("vertices            {}", mesh.vertex_count());
+    println!("strategy            {}", tree.config().strategy);
+    println!("nodes               {} ({} leaves, {} empty)", s.nodes, s.leaves, s.empty_leaves);
+    println!("depth               {} (limit {} levels)", s.depth, tree.config().levels_for(mesh.triangle_count()));
+    println!("avg leaf depth      {:.2}", s.avg_leaf_depth);
+    println!("triangles per leaf  {:.2} average, {} max", s.avg_leaf_triangles, s.max_leaf_triangles);
+    println!("index-list length   {} ({:.2} per triangle)", s.indices, s.indices as f64 / s.triangles.max(1) as f64);
+    println!("SAH cost            {:.2}", s.sah_cost);
+    println!("memory              {} bytes ({} per node)", s.memory_bytes, s.node_bytes);
+    println!("build time          {:.3} s", s.build_s);
+}
+
+fn dump(a: DumpArgs) -> Result<()> {
+    let mesh = load(&a.mesh)?;
+    let tree = build(&mesh, &a.build)?;
+    let nodes: Vec<_> = tree
+        .nodes()
+        .iter()
+        .map(|n| {
+            if n.is_leaf() {
+                json!({"leaf": true, "first": n.first(), "count": n.count()})
+            } else {
+                json!({"leaf": false, "axis": n.axis(), "split": n.split(), "right": n.right_child()})
+            }
+        })
+        .collect();
+    let bounds: Vec<[f32; 6]> = tree.bounds().iter().map(box_array).collect();
+    let out = json!({"nodes": nodes, "bounds": bounds, "indices": tree.indices()});
+    let mut stdout = std::io::BufWriter::new(std::io::stdout().lock());
+    serde_json::to_writer(&mut stdout, &out)?;
+    writeln!(stdout)?;
+    Ok(())
+}
+
+/// A box as `[minx, miny, minz, maxx, maxy, maxz]`; an empty box (no triangles) as zeros, since
+/// JSON has no infinities.
+fn box_array(b: &Aabb) -> [f32; 6] {
+    if b.is_empty() { [0.0; 6] } else { [b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z] }
+}
+
+fn trace(a: TraceArgs) -> Result<()> {
+    let mesh = load(&a.mesh)?;
+    let rays = raysfile::read_rays(&a.rays)?;
+    let (engine, build_s): (Box<dyn Intersector>, f64) = if a.brute_force {
+        (Box::new(BruteForce::new(&mesh)), 0.0)
+    } else {
+        let tree = build(&mesh, &a.build)?;
+        let s = tree.build_seconds();
+        (Box::new(tree), s)
+    };
+    let mut best = f64::INFINITY;
+    let mut hits = Vec::new();
+    for _ in 0..a.repeat {
+        let start = Instant::now();
+        hits = if a.any_hit {
+            let occluded = engine.occluded_all(&rays);
+            occluded
+                .iter()
+                .map(|&o| o.then_some(kdray::geometry::Hit { triangle: 0, t: 0.0, u: 0.0, v: 0.0 }))
+                .collect()
+        } else {
+            engine.intersect_all(&rays)
+        };
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    raysfile::write_hits(&a.out, &hits)?;
+    if let Some(path) = &a.stats {
+        write_ray_stats(path, &mesh, &a.build, &rays, a.any_hit)?;
+    }
+    if a.json {
+        let n_hits = hits.iter().filter(|h| h.is_some()).count();
+        println!(
+            "{}",
+            json!({"triangles": mesh.triangle_count(), "rays": rays.len(), "hits": n_hits,
+                   "threads": rayon::current_num_threads(), "build_s": build_s, "trace_s": best,
+                   "mrays_s": rays.len() as f64 / best / 1e6})
+        );
+    }
+    Ok(())
+}
+
+fn write_ray_stats(path: &Path, mesh: &Mesh, args: &BuildArgs, rays: &[Ray], any_hit: bool) -> Result<()> {
+    let tree = build(mesh, args)?;
+    let file = std::fs::File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    for ray in rays {
+        let stats = if any_hit { tree.occluded_with_stats(ray).1 } else { tree.intersect_with_stats(ray).1 };
+        writeln!(
+            out,
+            "{}",
+            json!({"tested_triangles": stats.tested_triangles, "traversed_nodes": stats.traversed_nodes})
+        )
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    }
+    out.flush().with_context(|| format!("{}: cannot write", path.display()))
+}
+
+fn make_rays(a: RaysArgs) -> Result<()> {
+    let mesh = load(&a.mesh)?;
+    let tree = build(&mesh, &a.build)?;
+    let rays = rays::generate(a.kind, &tree, &mesh.bounds(), a.count, a.seed)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("{}", a.mesh.display()))?;
+    raysfile::write_rays(&a.out, &rays)
+}
+
+fn draw_tree(a: DotArgs) -> Result<()> {
+    let mesh = load(&a.mesh)?;
+    let tree = build(&mesh, &a.build)?;
+    write_tree_picture(&tree, &a.out, &a.format, a.depth)
+}
+
+/// Writes the dot text, then runs Graphviz for svg or png. Without Graphviz the `.dot` file is
+/// still written and the error says how to install it.
+fn write_tree_picture(tree: &KdTree, out: &Path, format: &str, depth: Option<u32>) -> Result<()> {
+    let text = dot::to_dot(tree, depth);
+    if format == "dot" {
+        return std::fs::write(out, text).with_context(|| format!("{}: cannot write", out.display()));
+    }
+    let dot_path = out.with_extension("dot");
+    std::fs::write(&dot_path, &text).with_context(|| format!("{}: cannot write", dot_path.display()))?;
+    dot::run_graphviz(&dot_path, out, format)
+        .with_context(|| format!("{} was written, but not {}", dot_path.display(), out.display()))
+}
+
+fn view_from(a: &RenderArgs, bounds: &Aabb) -> Result<View> {
+    let mut camera = Camera::framing(bounds);
+    if let Some(eye) = a.eye {
+        camera.eye = eye;
+    }
+    if let Some(target) = a.target {
+        camera.target = target;
+    }
+    if let Some(up) = a.up {
+        camera.up = up;
+    }
+    if let Some(fov) = a.fov {
+        if !(fov > 0.0 && fov < 180.0) {
+            bail!("--fov must be between 0 and 180 degrees, got {fov}");
+        }
+        camera.fov_degrees = fov;
+    }
+    if camera.eye == camera.target {
+        bail!("--eye and --target must differ");
+    }
+    if a.width == 0 || a.height == 0 || a.width > 16384 || a.height > 16384 {
+        bail!("image size {}x{} must be between 1 and 16384 on each side", a.width, a.height);
+    }
+    Ok(View { camera, width: a.width, height: a.height })
+}
+
+/// A progress bar over the rows of an image, shown only on a terminal.
+fn row_progress(rows: u32) -> ProgressBar {
+    let bar = if std::io::stderr().is_terminal() { ProgressBar::new(rows as u64) } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} rows ({eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message("rendering");
+    bar
+}
+
+fn render_image(a: RenderArgs) -> Result<()> {
+    let mesh = load(&a.mesh)?;
+    let view = view_from(&a, &mesh.bounds())?;
+    let bar = row_progress(view.height);
+    let tick = || bar.inc(1);
+    let image = if a.brute_force {
+        render::render(&BruteForce::new(&mesh), &view, a.shade, &tick)
+    } else {
+        let tree = build(&mesh, &a.build)?;
+        match a.heatmap {
+            Some(kind) => {
+                let (image, max) = render::heatmap(&tree, &view, kind, &tick);
+                let what = if kind == Heatmap::Nodes { "visited nodes" } else { "triangle tests" };
+                println!("heatmap of {what} per pixel: black = 0, pale yellow = {max}");
+                image
+            }
+            None => render::render(&tree, &view, a.shade, &tick),
+        }
+    };
+    bar.finish_and_clear();
+    image.write_png(&a.out)
+}
+
+/// The bundled mesh the demo runs on.
+fn demo_mesh() -> PathBuf {
+    let bundled = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/bunny.ply");
+    if bundled.exists() { bundled } else { PathBuf::from("assets/bunny.ply") }
+}
+
+fn demo(a: DemoArgs) -> Result<()> {
+    let path = demo_mesh();
+    let mesh = load(&path)?;
+    println!("mesh: {}", path.display());
+    let tree = build(&mesh, &a.build)?;
+    print_info(&mesh, &tree, false);
+    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create folder", a.out.display()))?;
+
+    let view = View { camera: Camera::framing(&mesh.bounds()), width: 800, height: 600 };
+    let pixels = view.width as usize * view.height as usize;
+    let start = Instant::now();
+    let image = render::render(&tree, &view, Shade::Diffuse, &|| {});
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "traced {pixels} camera rays and their shadow rays in {secs:.3} s ({:.2} Mrays/s)",
+        2.0 * pixels as f64 / secs / 1e6
+    );
+    let render_path = a.out.join("bunny.png");
+    image.write_png(&render_path)?;
+    println!("wrote {}", render_path.display());
+
+    let (heat, max) = render::heatmap(&tree, &view, Heatmap::Nodes, &|| {});
+    let heat_path = a.out.join("bunny-heatmap-nodes.png");
+    heat.write_png(&heat_path)?;
+    println!("wrote {} (visited nodes per pixel, 0 = black .. {max} = pale yellow)", heat_path.display());
+
+    let dot_path = a.out.join("bunny-tree.dot");
+    write_tree_picture(&tree, &dot_path, "dot", Some(5))?;
+    println!("wrote {} (top 5 levels)", dot_path.display());
+    let svg_path = a.out.join("bunny-tree.svg");
+    match write_tree_picture(&tree, &svg_path, "svg", Some(5)) {
+        Ok(()) => println!("wrote {}", svg_path.display()),
+        Err(e) => println!("note: {e:#}"),
+    }
+    Ok(())
+}

@@ -23,14 +23,8 @@ fn v(x: f32, y: f32, z: f32) -> Vec3 {
 #[track_caller]
 fn assert_error(result: Result<Mesh, MeshError>, file: &str, problem: &str) {
     let message = result.expect_err("expected an error").to_string();
-    assert!(
-        message.starts_with(&format!("{file}: ")),
-        "message {message:?} does not name {file}"
-    );
-    assert!(
-        message.contains(problem),
-        "message {message:?} does not contain {problem:?}"
-    );
+    assert!(message.starts_with(&format!("{file}: ")), "message {message:?} does not name {file}");
+    assert!(message.contains(problem), "message {message:?} does not contain {problem:?}");
 }
 
 // ---------------------------------------------------------------- OBJ
@@ -40,28 +34,15 @@ fn obj_face_corner_forms() {
     let mesh = obj("v 0 0 0\nv 1 0 0 1.0\nv 0 1 0\nv 0 0 1\n\
                     f 1 2 3\nf 1/1 2/2 4/3\nf 1/1/1 3/2/1 4/3/1\nf 2//1 3//1 4//1\n")
     .unwrap();
-    assert_eq!(
-        mesh.positions(),
-        &[v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.), v(0., 0., 1.)]
-    );
-    assert_eq!(
-        mesh.indices(),
-        &[[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]
-    );
+    assert_eq!(mesh.positions(), &[v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.), v(0., 0., 1.)]);
+    assert_eq!(mesh.indices(), &[[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]);
 }
 
 #[test]
 fn obj_polygons_are_fans_from_the_first_vertex() {
     let vertices = "v 0 0 0\n".repeat(9);
     let mesh = obj(&format!("{vertices}f 1 2 3 4\nf 5 6 7 8 9\nf 9 8 7\n")).unwrap();
-    let expected = [
-        [0, 1, 2],
-        [0, 2, 3],
-        [4, 5, 6],
-        [4, 6, 7],
-        [4, 7, 8],
-        [8, 7, 6],
-    ];
+    let expected = [[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [4, 7, 8], [8, 7, 6]];
     assert_eq!(mesh.indices(), &expected);
 }
 
@@ -96,12 +77,7 @@ fn obj_faces_may_name_vertices_defined_later() {
 
 #[test]
 fn obj_no_trailing_newline_and_empty_file() {
-    assert_eq!(
-        obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3")
-            .unwrap()
-            .triangle_count(),
-        1
-    );
+    assert_eq!(obj("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3").unwrap().triangle_count(), 1);
     assert_eq!(obj("").unwrap().triangle_count(), 0);
 }
 
@@ -109,62 +85,23 @@ fn obj_no_trailing_newline_and_empty_file() {
 fn obj_errors_name_the_file_line_and_problem() {
     let three = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
     let cases = [
-        (
-            format!("{three}v 1 abc 2\n"),
-            "line 4: malformed number 'abc'",
-        ),
-        (
-            format!("{three}v 1 2\n"),
-            "line 4: a vertex needs 3 coordinates, found 2",
-        ),
-        (
-            format!("{three}v 1 nan 2\n"),
-            "line 4: coordinate 'nan' is not a finite 32-bit float",
-        ),
-        (
-            format!("{three}v 1 1e39 2\n"),
-            "line 4: coordinate '1e39' is not a finite",
-        ),
-        (
-            format!("{three}f 1 2\n"),
-            "line 4: a face needs at least 3 vertices, found 2",
-        ),
-        (
-            format!("{three}f 1 0 2\n"),
-            "line 4: face index 0 is invalid",
-        ),
-        (
-            format!("{three}f 1 2 x\n"),
-            "line 4: malformed face vertex 'x'",
-        ),
-        (
-            format!("{three}f 1/2/3/4 2 3\n"),
-            "line 4: malformed face vertex '1/2/3/4'",
-        ),
-        (
-            format!("{three}f 1/a 2 3\n"),
-            "line 4: malformed face vertex '1/a'",
-        ),
-        (
-            format!("{three}f 1 2 -4\n"),
-            "line 4: face index -4 out of range (only 3 vertices so far)",
-        ),
+        (format!("{three}v 1 abc 2\n"), "line 4: malformed number 'abc'"),
+        (format!("{three}v 1 2\n"), "line 4: a vertex needs 3 coordinates, found 2"),
+        (format!("{three}v 1 nan 2\n"), "line 4: coordinate 'nan' is not a finite 32-bit float"),
+        (format!("{three}v 1 1e39 2\n"), "line 4: coordinate '1e39' is not a finite"),
+        (format!("{three}f 1 2\n"), "line 4: a face needs at least 3 vertices, found 2"),
+        (format!("{three}f 1 0 2\n"), "line 4: face index 0 is invalid"),
+        (format!("{three}f 1 2 x\n"), "line 4: malformed face vertex 'x'"),
+        (format!("{three}f 1/2/3/4 2 3\n"), "line 4: malformed face vertex '1/2/3/4'"),
+        (format!("{three}f 1/a 2 3\n"), "line 4: malformed face vertex '1/a'"),
+        (format!("{three}f 1 2 -4\n"), "line 4: face index -4 out of range (only 3 vertices so far)"),
         (
             format!("{three}f 1 2 3\n\nf 1 2 9\nv 0 0 0\n"),
             "line 6: face index 9 out of range (the file has 4 vertices)",
         ),
-        (
-            format!("{three}f 1 2 99999999999\n"),
-            "line 4: face index 99999999999 out of range",
-        ),
-        (
-            format!("{three}frobnicate 1\n"),
-            "line 4: unknown statement 'frobnicate'",
-        ),
-        (
-            format!("{three}f 1 2 \\\n\\\n  abc\n"),
-            "line 4: malformed face vertex 'abc'",
-        ),
+        (format!("{three}f 1 2 99999999999\n"), "line 4: face index 99999999999 out of range"),
+        (format!("{three}frobnicate 1\n"), "line 4: unknown statement 'frobnicate'"),
+        (format!("{three}f 1 2 \\\n\\\n  abc\n"), "line 4: malformed face vertex 'abc'"),
     ];
     for (text, problem) in cases {
         assert_error(obj(&text), "test.obj", problem);
@@ -218,11 +155,7 @@ impl Val {
     fn bytes(self, big: bool) -> Vec<u8> {
         macro_rules! b {
             ($x:expr) => {
-                if big {
-                    $x.to_be_bytes().to_vec()
-                } else {
-                    $x.to_le_bytes().to_vec()
-                }
+                if big { $x.to_be_bytes().to_vec() } else { $x.to_le_bytes().to_vec() }
             };
         }
         match self {
@@ -268,12 +201,7 @@ const TRIANGLE_HEADER: &str = "element vertex 3\nproperty float x\nproperty floa
 
 fn triangle_records() -> Vec<Vec<Val>> {
     use Val::*;
-    vec![
-        vec![F(0.), F(0.), F(0.)],
-        vec![F(1.), F(0.), F(0.)],
-        vec![F(0.), F(1.), F(0.)],
-        vec![Uc(3), I(0), I(1), I(2)],
-    ]
+    vec![vec![F(0.), F(0.), F(0.)], vec![F(1.), F(0.), F(0.)], vec![F(0.), F(1.), F(0.)], vec![Uc(3), I(0), I(1), I(2)]]
 }
 
 fn triangle_ply(format: &str) -> Vec<u8> {
@@ -293,9 +221,7 @@ fn busy_ply(format: &str) -> Vec<u8> {
         element face 3\nproperty uint flags\nproperty list uint8 uint32 vertex_index\n\
         property list uchar float texcoord\n\
         element empty 0\nproperty list uint uint never\n";
-    let vertex = |id: i16, x: f64, y: f32, z: f64| {
-        vec![S(id), D(z), C(2), S(-7), S(7), D(x), Uc(255), F(y), F(0.5)]
-    };
+    let vertex = |id: i16, x: f64, y: f32, z: f64| vec![S(id), D(z), C(2), S(-7), S(7), D(x), Uc(255), F(y), F(0.5)];
     let records = vec![
         vec![Uc(1), Us(0)],
         vec![Uc(2), Us(2), D(0.25), D(-1e300)],
@@ -307,17 +233,7 @@ fn busy_ply(format: &str) -> Vec<u8> {
         vertex(5, 2.5, -4., 8.),
         vec![I(0), I(5)],
         vec![Ui(9), Uc(3), Ui(5), Ui(4), Ui(3), Uc(0)],
-        vec![
-            Ui(0),
-            Uc(4),
-            Ui(0),
-            Ui(1),
-            Ui(2),
-            Ui(3),
-            Uc(2),
-            F(0.),
-            F(1.),
-        ],
+        vec![Ui(0), Uc(4), Ui(0), Ui(1), Ui(2), Ui(3), Uc(2), F(0.), F(1.)],
         vec![Ui(0), Uc(5), Ui(1), Ui(2), Ui(3), Ui(4), Ui(5), Uc(0)],
     ];
     ply(format, declarations, &records)
@@ -327,11 +243,7 @@ fn busy_ply(format: &str) -> Vec<u8> {
 fn ply_triangle_in_every_encoding() {
     for format in [ASCII, LE, BE] {
         let mesh = load_ply(&triangle_ply(format)).unwrap();
-        assert_eq!(
-            mesh.positions(),
-            &[v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.)],
-            "{format}"
-        );
+        assert_eq!(mesh.positions(), &[v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.)], "{format}");
         assert_eq!(mesh.indices(), &[[0, 1, 2]], "{format}");
     }
 }
@@ -340,23 +252,10 @@ fn ply_triangle_in_every_encoding() {
 fn ply_extra_properties_and_elements_are_skipped() {
     for format in [ASCII, LE, BE] {
         let mesh = load_ply(&busy_ply(format)).unwrap();
-        let positions = [
-            v(0., 0., 0.),
-            v(1., 0., 0.5),
-            v(1., 1., -0.25),
-            v(0., 1., 3.),
-            v(-1., 0.5, 1e-3),
-            v(2.5, -4., 8.),
-        ];
+        let positions =
+            [v(0., 0., 0.), v(1., 0., 0.5), v(1., 1., -0.25), v(0., 1., 3.), v(-1., 0.5, 1e-3), v(2.5, -4., 8.)];
         assert_eq!(mesh.positions(), &positions, "{format}");
-        let fans = [
-            [5, 4, 3],
-            [0, 1, 2],
-            [0, 2, 3],
-            [1, 2, 3],
-            [1, 3, 4],
-            [1, 4, 5],
-        ];
+        let fans = [[5, 4, 3], [0, 1, 2], [0, 2, 3], [1, 2, 3], [1, 3, 4], [1, 4, 5]];
         assert_eq!(mesh.indices(), &fans, "{format}");
     }
 }
@@ -364,12 +263,10 @@ fn ply_extra_properties_and_elements_are_skipped() {
 #[test]
 fn ply_every_scalar_type_for_coordinates_and_indices() {
     let types = [
-        "char", "uchar", "short", "ushort", "int", "uint", "float", "double", "int8", "uint8",
-        "int16", "uint16", "int32", "uint32", "float32", "float64",
+        "char", "uchar", "short", "ushort", "int", "uint", "float", "double", "int8", "uint8", "int16", "uint16",
+        "int32", "uint32", "float32", "float64",
     ];
-    let integers = types
-        .iter()
-        .filter(|t| !t.contains("float") && **t != "double");
+    let integers = types.iter().filter(|t| !t.contains("float") && **t != "double");
     for (coord, index) in types.iter().zip(integers.cycle()) {
         let declarations = format!(
             "element vertex 3\nproperty {coord} x\nproperty {coord} y\nproperty {coord} z\n\
@@ -380,20 +277,11 @@ fn ply_every_scalar_type_for_coordinates_and_indices() {
             vec![val(0), val(0), val(0)],
             vec![val(1), val(0), val(2)],
             vec![val(0), val(1), val(0)],
-            vec![
-                Val::of(index, 3),
-                Val::of(index, 2),
-                Val::of(index, 1),
-                Val::of(index, 0),
-            ],
+            vec![Val::of(index, 3), Val::of(index, 2), Val::of(index, 1), Val::of(index, 0)],
         ];
         for format in [ASCII, LE, BE] {
             let mesh = load_ply(&ply(format, &declarations, &records)).unwrap();
-            assert_eq!(
-                mesh.positions()[1],
-                v(1., 0., 2.),
-                "{coord} {index} {format}"
-            );
+            assert_eq!(mesh.positions()[1], v(1., 0., 2.), "{coord} {index} {format}");
             assert_eq!(mesh.indices(), &[[2, 1, 0]], "{coord} {index} {format}");
         }
     }
@@ -404,12 +292,7 @@ fn ply_faces_may_come_before_vertices() {
     use Val::*;
     let declarations = "element face 1\nproperty list uchar int vertex_indices\n\
                         element vertex 3\nproperty float x\nproperty float y\nproperty float z\n";
-    let records = [
-        vec![Uc(3), I(2), I(1), I(0)],
-        vec![F(0.); 3],
-        vec![F(1.); 3],
-        vec![F(2.); 3],
-    ];
+    let records = [vec![Uc(3), I(2), I(1), I(0)], vec![F(0.); 3], vec![F(1.); 3], vec![F(2.); 3]];
     for format in [ASCII, LE, BE] {
         let mesh = load_ply(&ply(format, declarations, &records)).unwrap();
         assert_eq!(mesh.indices(), &[[2, 1, 0]]);
@@ -465,26 +348,11 @@ fn ply_header_errors_name_the_file_line_and_problem() {
     let files = [
         ("plx\nformat ascii 1.0\nend_header\n", "not a PLY file"),
         ("", "not a PLY file"),
-        (
-            "ply\nformat ascii 1.0\nelement vertex 0\n",
-            "no 'end_header' line",
-        ),
-        (
-            "ply\nelement vertex 0\nend_header\n",
-            "the header has no 'format' line",
-        ),
-        (
-            "ply\nformat ascii 2.0\nend_header\n",
-            "line 2: unsupported PLY version '2.0'",
-        ),
-        (
-            "ply\nformat binary_middle_endian 1.0\n",
-            "line 2: unknown format",
-        ),
-        (
-            "ply\nformat ascii 1.0\nformat ascii 1.0\n",
-            "line 3: a second 'format' line",
-        ),
+        ("ply\nformat ascii 1.0\nelement vertex 0\n", "no 'end_header' line"),
+        ("ply\nelement vertex 0\nend_header\n", "the header has no 'format' line"),
+        ("ply\nformat ascii 2.0\nend_header\n", "line 2: unsupported PLY version '2.0'"),
+        ("ply\nformat binary_middle_endian 1.0\n", "line 2: unknown format"),
+        ("ply\nformat ascii 1.0\nformat ascii 1.0\n", "line 3: a second 'format' line"),
     ];
     for (text, problem) in files {
         assert_error(load_ply(text.as_bytes()), "test.ply", problem);
@@ -492,63 +360,21 @@ fn ply_header_errors_name_the_file_line_and_problem() {
     let xyz = "element vertex 0\nproperty float x\nproperty float y\nproperty float z\n";
     let face = |list: &str| format!("{xyz}element face 1\nproperty {list}\n");
     let declarations = [
-        (
-            "property float x\n".into(),
-            "line 3: property 'x' comes before any element",
-        ),
-        (
-            "element vertex -5\n".into(),
-            "line 3: element 'vertex' has a negative count -5",
-        ),
-        (
-            "element vertex many\n".into(),
-            "element 'vertex' has an invalid count 'many'",
-        ),
-        (
-            "element vertex 1\nproperty quad x\n".into(),
-            "line 4: unknown type 'quad'",
-        ),
-        (
-            "element v 1\nproperty list float int x\n".into(),
-            "count type of list 'x' is not an",
-        ),
-        (
-            "element vertex 1\nproperty float\n".into(),
-            "cannot read property 'float'",
-        ),
-        (
-            "elephant 3\n".into(),
-            "header line 3: cannot read 'elephant 3'",
-        ),
-        (
-            "element vertex 0\nelement vertex 0\n".into(),
-            "a second 'vertex' element",
-        ),
+        ("property float x\n".into(), "line 3: property 'x' comes before any element"),
+        ("element vertex -5\n".into(), "line 3: element 'vertex' has a negative count -5"),
+        ("element vertex many\n".into(), "element 'vertex' has an invalid count 'many'"),
+        ("element vertex 1\nproperty quad x\n".into(), "line 4: unknown type 'quad'"),
+        ("element v 1\nproperty list float int x\n".into(), "count type of list 'x' is not an"),
+        ("element vertex 1\nproperty float\n".into(), "cannot read property 'float'"),
+        ("elephant 3\n".into(), "header line 3: cannot read 'elephant 3'"),
+        ("element vertex 0\nelement vertex 0\n".into(), "a second 'vertex' element"),
         ("element face 0\n".into(), "the file has no vertex element"),
-        (
-            xyz.replace("property float z\n", ""),
-            "the vertex element has no 'z' property",
-        ),
-        (
-            xyz.replace("float z", "list uchar float z"),
-            "vertex property 'z' is a list",
-        ),
-        (
-            face("list uchar int indices"),
-            "the face element has no 'vertex_indices' list",
-        ),
-        (
-            face("list uchar float vertex_indices"),
-            "index property is not an integer list",
-        ),
-        (
-            face("int vertex_indices"),
-            "index property is not an integer list",
-        ),
-        (
-            xyz.replace(" 0\n", " 5000000000\n"),
-            "5000000000 vertices are too many",
-        ),
+        (xyz.replace("property float z\n", ""), "the vertex element has no 'z' property"),
+        (xyz.replace("float z", "list uchar float z"), "vertex property 'z' is a list"),
+        (face("list uchar int indices"), "the face element has no 'vertex_indices' list"),
+        (face("list uchar float vertex_indices"), "index property is not an integer list"),
+        (face("int vertex_indices"), "index property is not an integer list"),
+        (xyz.replace(" 0\n", " 5000000000\n"), "5000000000 vertices are too many"),
     ];
     for (text, problem) in declarations {
         assert_error(load_ply(&ply(ASCII, &text, &[])), "test.ply", problem);
@@ -568,99 +394,31 @@ fn ply_data_errors_name_the_file_record_and_problem() {
     let extra = [tri.clone(), vec![vec![Uc(0)]]].concat();
     let signed_count = header.replace("uchar int", "char int");
     let cases = [
-        (
-            LE,
-            header,
-            with(3, vec![Uc(3), I(0), I(1), I(3)]),
-            "face 0 at byte",
-        ),
-        (
-            LE,
-            header,
-            with(3, vec![Uc(3), I(0), I(1), I(3)]),
-            "vertex index 3 out of range (3 v",
-        ),
-        (
-            BE,
-            header,
-            with(3, vec![Uc(3), I(0), I(-1), I(2)]),
-            "vertex index -1 out of range",
-        ),
-        (
-            LE,
-            header,
-            with(3, vec![Uc(2), I(0), I(1)]),
-            "a face needs at least 3 vertices, found 2",
-        ),
-        (
-            LE,
-            &signed_count,
-            with(3, vec![C(-1)]),
-            "negative list length -1",
-        ),
-        (
-            LE,
-            header,
-            extra.clone(),
-            "1 bytes of unexpected data after the last element",
-        ),
-        (
-            ASCII,
-            header,
-            extra,
-            "line 14: unexpected data after the last element",
-        ),
-        (
-            ASCII,
-            header,
-            with(3, vec![Uc(3), I(0), I(1), F(2.5)]),
-            "face 0 at line 13: malformed",
-        ),
-        (
-            ASCII,
-            header,
-            with(3, vec![I(300), I(0), I(1), I(2)]),
-            "300 is out of range for type uchar",
-        ),
-        (
-            LE,
-            header,
-            with(0, vec![F(0.), F(f32::NAN), F(0.)]),
-            "vertex 0 has a NaN or infinite",
-        ),
-        (
-            ASCII,
-            header,
-            with(1, vec![F(0.), F(1.)]),
-            "vertex 1 at line 11: the line ends inside the record",
-        ),
+        (LE, header, with(3, vec![Uc(3), I(0), I(1), I(3)]), "face 0 at byte"),
+        (LE, header, with(3, vec![Uc(3), I(0), I(1), I(3)]), "vertex index 3 out of range (3 v"),
+        (BE, header, with(3, vec![Uc(3), I(0), I(-1), I(2)]), "vertex index -1 out of range"),
+        (LE, header, with(3, vec![Uc(2), I(0), I(1)]), "a face needs at least 3 vertices, found 2"),
+        (LE, &signed_count, with(3, vec![C(-1)]), "negative list length -1"),
+        (LE, header, extra.clone(), "1 bytes of unexpected data after the last element"),
+        (ASCII, header, extra, "line 14: unexpected data after the last element"),
+        (ASCII, header, with(3, vec![Uc(3), I(0), I(1), F(2.5)]), "face 0 at line 13: malformed"),
+        (ASCII, header, with(3, vec![I(300), I(0), I(1), I(2)]), "300 is out of range for type uchar"),
+        (LE, header, with(0, vec![F(0.), F(f32::NAN), F(0.)]), "vertex 0 has a NaN or infinite"),
+        (ASCII, header, with(1, vec![F(0.), F(1.)]), "vertex 1 at line 11: the line ends inside the record"),
         (
             ASCII,
             header,
             with(0, vec![F(0.), F(0.), F(0.), F(5.)]),
             "vertex 0 at line 10: extra value '5.0' after the record",
         ),
-        (
-            ASCII,
-            header,
-            tri[..2].to_vec(),
-            "expected 3 vertex elements, data ends in vertex 2",
-        ),
+        (ASCII, header, tri[..2].to_vec(), "expected 3 vertex elements, data ends in vertex 2"),
     ];
     for (format, declarations, records, problem) in cases {
-        assert_error(
-            load_ply(&ply(format, declarations, &records)),
-            "test.ply",
-            problem,
-        );
+        assert_error(load_ply(&ply(format, declarations, &records)), "test.ply", problem);
     }
     let bad_number = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n\
                        property float y\nproperty float z\nend_header\n\n1 2 abc\n";
-    assert_error(
-        load_ply(bad_number),
-        "test.ply",
-        "vertex 0 at line 9: malformed number 'abc'",
-    );
+    assert_error(load_ply(bad_number), "test.ply", "vertex 0 at line 9: malformed number 'abc'");
 }
 
 // ---------------------------------------------------------------- .cs350_binary
@@ -707,10 +465,7 @@ fn cs350_indexed_and_soup_with_every_stride() {
 
         let three = &floats[..floats.len() / 4 * 3];
         let soup = load_cs350(&cs350(3, flags, three, &[])).unwrap();
-        assert_eq!(
-            soup.positions(),
-            &[v(0., 0., 0.), v(1., 2., 3.), v(2., 4., 6.)]
-        );
+        assert_eq!(soup.positions(), &[v(0., 0., 0.), v(1., 2., 3.), v(2., 4., 6.)]);
         assert_eq!(soup.indices(), &[[0, 1, 2]]);
     }
 }
@@ -720,58 +475,23 @@ fn cs350_errors_name_the_file_and_problem() {
     let floats = cs350_vertices(false, false);
     let good = cs350(4, [1, 0, 0], &floats, &[0, 1, 2]);
     let cases: Vec<(Vec<u8>, &str)> = vec![
-        (
-            b"CS351xxxxxxxxxxxxxxxx".to_vec(),
-            "not a .cs350_binary file",
-        ),
+        (b"CS351xxxxxxxxxxxxxxxx".to_vec(), "not a .cs350_binary file"),
         (b"CS".to_vec(), "not a .cs350_binary file"),
-        (
-            b"CS350\x03\x00".to_vec(),
-            "truncated: the header needs 16 bytes, the file has 7",
-        ),
+        (b"CS350\x03\x00".to_vec(), "truncated: the header needs 16 bytes, the file has 7"),
         (
             good[..good.len() - 1].to_vec(),
             "truncated: 4 vertices of 12 bytes and 3 indices need 76 bytes, the file has 75",
         ),
+        (cs350(u32::MAX, [1, 1, 1], &[], &[]), "truncated: 4294967295 vertices of 32 bytes"),
+        ([good.clone(), vec![0]].concat(), "1 trailing bytes after the mesh data"),
+        (cs350(4, [1, 0, 0], &floats, &[]), "a non-indexed mesh needs a multiple of 3 vertices, but it has 4"),
+        (cs350(4, [1, 0, 0], &floats, &[0, 1]), "the index count 2 is not a multiple of 3"),
+        (cs350(4, [1, 0, 0], &floats, &[0, 1, 2, 3, 4, 0]), "index 4 (triangle 1) is 4, out of range for 4 vertices"),
+        (cs350(4, [1, 0, 0], &floats, &[0, -1, 2]), "index 1 (triangle 0) is -1, out of range"),
+        (cs350(0, [0, 0, 0], &[], &[]), "the positions flag is 0, but it must be 1"),
+        (cs350(0, [1, 2, 0], &[], &[]), "the normals flag is 2, but it must be 0 or 1"),
         (
-            cs350(u32::MAX, [1, 1, 1], &[], &[]),
-            "truncated: 4294967295 vertices of 32 bytes",
-        ),
-        (
-            [good.clone(), vec![0]].concat(),
-            "1 trailing bytes after the mesh data",
-        ),
-        (
-            cs350(4, [1, 0, 0], &floats, &[]),
-            "a non-indexed mesh needs a multiple of 3 vertices, but it has 4",
-        ),
-        (
-            cs350(4, [1, 0, 0], &floats, &[0, 1]),
-            "the index count 2 is not a multiple of 3",
-        ),
-        (
-            cs350(4, [1, 0, 0], &floats, &[0, 1, 2, 3, 4, 0]),
-            "index 4 (triangle 1) is 4, out of range for 4 vertices",
-        ),
-        (
-            cs350(4, [1, 0, 0], &floats, &[0, -1, 2]),
-            "index 1 (triangle 0) is -1, out of range",
-        ),
-        (
-            cs350(0, [0, 0, 0], &[], &[]),
-            "the positions flag is 0, but it must be 1",
-        ),
-        (
-            cs350(0, [1, 2, 0], &[], &[]),
-            "the normals flag is 2, but it must be 0 or 1",
-        ),
-        (
-            cs350(
-                3,
-                [1, 0, 0],
-                &[0., 0., 0., f32::INFINITY, 0., 0., 0., 1., 0.],
-                &[],
-            ),
+            cs350(3, [1, 0, 0], &[0., 0., 0., f32::INFINITY, 0., 0., 0., 1., 0.], &[]),
             "vertex 1 has a NaN or infinite coordinate",
         ),
     ];
@@ -789,29 +509,17 @@ fn load_dispatches_on_the_extension_case_insensitively() {
     let triangle = Mesh::load(manifest_path("tests/data/triangle.PLY")).unwrap();
     let soup = Mesh::load(manifest_path("tests/data/triangle.cs350_binary")).unwrap();
     assert_eq!(triangle, soup);
-    assert_eq!(
-        triangle.positions(),
-        &[v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.)]
-    );
-    assert_eq!(
-        MeshFormat::from_path("a/b.Cs350_Binary").unwrap(),
-        MeshFormat::Cs350
-    );
+    assert_eq!(triangle.positions(), &[v(0., 0., 0.), v(1., 0., 0.), v(0., 1., 0.)]);
+    assert_eq!(MeshFormat::from_path("a/b.Cs350_Binary").unwrap(), MeshFormat::Cs350);
     assert_eq!(MeshFormat::from_path("x.OBJ").unwrap(), MeshFormat::Obj);
 }
 
 #[test]
 fn load_rejects_unknown_extensions_before_opening() {
     let err = Mesh::load("no/such/mesh.xyz").unwrap_err().to_string();
-    assert_eq!(
-        err,
-        "no/such/mesh.xyz: unknown mesh format '.xyz' (expected .obj, .ply or .cs350_binary)"
-    );
+    assert_eq!(err, "no/such/mesh.xyz: unknown mesh format '.xyz' (expected .obj, .ply or .cs350_binary)");
     let err = Mesh::load("no/such/mesh").unwrap_err().to_string();
-    assert_eq!(
-        err,
-        "no/such/mesh: unknown mesh format '' (expected .obj, .ply or .cs350_binary)"
-    );
+    assert_eq!(err, "no/such/mesh: unknown mesh format '' (expected .obj, .ply or .cs350_binary)");
 }
 
 #[test]
@@ -827,10 +535,7 @@ fn load_reports_parse_errors_with_the_path() {
     std::fs::write(&path, "v 0 0 0\n").unwrap();
     let result = Mesh::load(&path);
     std::fs::remove_file(&path).unwrap();
-    let expected = format!(
-        "{}: not a PLY file (it does not start with 'ply')",
-        path.display()
-    );
+    let expected = format!("{}: not a PLY file (it does not start with 'ply')", path.display());
     assert_eq!(result.unwrap_err().to_string(), expected);
 }
 
@@ -846,11 +551,7 @@ fn bundled_assets_load_with_their_documented_counts() {
     ];
     for (name, vertices, triangles) in assets {
         let mesh = Mesh::load(manifest_path("assets").join(name)).unwrap();
-        assert_eq!(
-            (mesh.vertex_count(), mesh.triangle_count()),
-            (vertices, triangles),
-            "{name}"
-        );
+        assert_eq!((mesh.vertex_count(), mesh.triangle_count()), (vertices, triangles), "{name}");
     }
 }
 
@@ -860,21 +561,12 @@ fn bundled_assets_load_with_their_documented_counts() {
 fn seeds() -> Vec<(MeshFormat, Vec<u8>)> {
     let floats = cs350_vertices(true, true);
     vec![
-        (
-            MeshFormat::Obj,
-            b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 1\nf 1/1 2/2/2 -1//3 4\n".to_vec(),
-        ),
+        (MeshFormat::Obj, b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 1\nf 1/1 2/2/2 -1//3 4\n".to_vec()),
         (MeshFormat::Ply, busy_ply(ASCII)),
         (MeshFormat::Ply, busy_ply(LE)),
         (MeshFormat::Ply, busy_ply(BE)),
-        (
-            MeshFormat::Cs350,
-            cs350(4, [1, 1, 1], &floats, &[0, 1, 2, 3, 2, 1]),
-        ),
-        (
-            MeshFormat::Cs350,
-            cs350(3, [1, 0, 1], &cs350_vertices(false, true)[..15], &[]),
-        ),
+        (MeshFormat::Cs350, cs350(4, [1, 1, 1], &floats, &[0, 1, 2, 3, 2, 1])),
+        (MeshFormat::Cs350, cs350(3, [1, 0, 1], &cs350_vertices(false, true)[..15], &[])),
     ]
 }
 
@@ -885,17 +577,11 @@ fn parse(format: MeshFormat, bytes: &[u8]) -> Result<Mesh, MeshError> {
 #[test]
 fn every_truncation_of_a_binary_file_is_an_error() {
     for (format, bytes) in seeds() {
-        assert!(
-            parse(format, &bytes).is_ok(),
-            "seed {format:?} must be valid"
-        );
+        assert!(parse(format, &bytes).is_ok(), "seed {format:?} must be valid");
         for len in 0..bytes.len() {
             let result = parse(format, &bytes[..len]);
             let binary = format == MeshFormat::Cs350 || bytes.starts_with(b"ply\nformat binary");
-            assert!(
-                !binary || result.is_err(),
-                "{format:?} cut to {len} bytes was accepted"
-            );
+            assert!(!binary || result.is_err(), "{format:?} cut to {len} bytes was accepted");
         }
     }
 }
@@ -907,30 +593,18 @@ fn huge_counts_fail_without_allocating() {
                         property list uint uint vertex_indices\n\
                         element nothing 18446744073709551615\n";
     for format in [ASCII, LE, BE] {
-        assert_error(
-            load_ply(&ply(format, declarations, &[])),
-            "test.ply",
-            "truncated",
-        );
+        assert_error(load_ply(&ply(format, declarations, &[])), "test.ply", "truncated");
     }
     use Val::*;
     let one_face = "element vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
                     element face 1\nproperty list uint uint vertex_indices\n";
     let mut records = triangle_records();
     records[3] = vec![Ui(u32::MAX), Ui(0), Ui(1), Ui(2)];
-    assert_error(
-        load_ply(&ply(LE, one_face, &records)),
-        "test.ply",
-        "data ends in face 0",
-    );
+    assert_error(load_ply(&ply(LE, one_face, &records)), "test.ply", "data ends in face 0");
     let vertices = "element vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
                     property list uint double junk\n";
     let records = vec![vec![F(0.), F(0.), F(0.), Ui(u32::MAX)]];
-    assert_error(
-        load_ply(&ply(BE, vertices, &records)),
-        "test.ply",
-        "data ends in vertex 0",
-    );
+    assert_error(load_ply(&ply(BE, vertices, &records)), "test.ply", "data ends in vertex 0");
 }
 
 proptest! {
@@ -975,11 +649,7 @@ proptest! {
 /// Loads `../shared/models/<name>`, failing clearly when the directory is not there.
 fn shared(name: &str) -> Mesh {
     let path = manifest_path("../shared/models").join(name);
-    assert!(
-        path.exists(),
-        "{} is missing: these tests need the shared models",
-        path.display()
-    );
+    assert!(path.exists(), "{} is missing: these tests need the shared models", path.display());
     Mesh::load(&path).unwrap()
 }
 
@@ -1013,11 +683,7 @@ fn mesh_shared_ply_counts() {
     ];
     for (name, vertices, triangles) in models {
         let mesh = shared(name);
-        assert_eq!(
-            (mesh.vertex_count(), mesh.triangle_count()),
-            (vertices, triangles),
-            "{name}"
-        );
+        assert_eq!((mesh.vertex_count(), mesh.triangle_count()), (vertices, triangles), "{name}");
     }
 }
 
@@ -1037,57 +703,25 @@ fn mesh_shared_obj_matches_its_ply() {
     assert_eq!((obj.vertex_count(), obj.triangle_count()), (72, 36));
     assert_eq!(obj, shared("cornell_box_original.ply"));
     let sphere = shared("cornell_box/CornellBox-Sphere.obj");
-    assert_eq!(
-        (sphere.vertex_count(), sphere.triangle_count()),
-        (1_116, 2_188)
-    );
+    assert_eq!((sphere.vertex_count(), sphere.triangle_count()), (1_116, 2_188));
 }
 
 #[test]
 #[ignore = "needs ../shared/models"]
 fn mesh_shared_cs350_counts_and_bounds() {
     let models = [
-        (
-            "avocado",
-            682,
-            v(-2.12809, -0.00477386, -1.3809),
-            v(2.12809, 6.28481, 1.3809),
-        ),
-        (
-            "bunny",
-            4_968,
-            v(-2.83141, -1.85038, -5.60988),
-            v(1.82336, 1.76144, -0.999297),
-        ),
-        (
-            "bunny-dense",
-            110_168,
-            v(-2.83111, -1.85087, -5.60988),
-            v(1.8238, 1.76085, -0.996822),
-        ),
-        (
-            "suzanne",
-            3_936,
-            v(-6.68457, 0.126955, -4.00391),
-            v(6.68457, 9.75097, 4.12842),
-        ),
+        ("avocado", 682, v(-2.12809, -0.00477386, -1.3809), v(2.12809, 6.28481, 1.3809)),
+        ("bunny", 4_968, v(-2.83141, -1.85038, -5.60988), v(1.82336, 1.76144, -0.999297)),
+        ("bunny-dense", 110_168, v(-2.83111, -1.85087, -5.60988), v(1.8238, 1.76085, -0.996822)),
+        ("suzanne", 3_936, v(-6.68457, 0.126955, -4.00391), v(6.68457, 9.75097, 4.12842)),
     ];
     for (name, triangles, min, max) in models {
         let mesh = shared(&format!("cs350/{name}.cs350_binary"));
-        assert_eq!(
-            (mesh.vertex_count(), mesh.triangle_count()),
-            (3 * triangles, triangles)
-        );
+        assert_eq!((mesh.vertex_count(), mesh.triangle_count()), (3 * triangles, triangles));
         let bounds = mesh.bounds();
         // The README prints six significant digits.
-        assert!(
-            (bounds.min - min).abs().max_element() < 1e-4,
-            "{name}: {bounds:?}"
-        );
-        assert!(
-            (bounds.max - max).abs().max_element() < 1e-4,
-            "{name}: {bounds:?}"
-        );
+        assert!((bounds.min - min).abs().max_element() < 1e-4, "{name}: {bounds:?}");
+        assert!((bounds.max - max).abs().max_element() < 1e-4, "{name}: {bounds:?}");
     }
 }
 

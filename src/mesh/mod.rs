@@ -53,9 +53,7 @@ impl MeshFormat {
     /// ```
     pub fn from_path(path: impl AsRef<Path>) -> Result<MeshFormat, MeshError> {
         let path = path.as_ref();
-        let ext = path
-            .extension()
-            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
         match ext.as_deref() {
             Some("obj") => Ok(MeshFormat::Obj),
             Some("ply") => Ok(MeshFormat::Ply),
@@ -75,12 +73,12 @@ impl MeshFormat {
 #[derive(Debug, thiserror::Error)]
 pub enum MeshError {
     /// The file could not be read at all.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file was read but its contents are not a valid mesh.
     #[error("{}: {message}", path.display())]
@@ -95,10 +93,7 @@ pub enum MeshError {
 impl MeshError {
     /// An [`MeshError::Invalid`] for `path`.
     pub fn invalid(path: &Path, message: impl Into<String>) -> MeshError {
-        MeshError::Invalid {
-            path: path.to_path_buf(),
-            message: message.into(),
-        }
+        MeshError::Invalid { path: path.to_path_buf(), message: message.into() }
     }
 }
 
@@ -133,10 +128,7 @@ impl Mesh {
     pub fn load(path: impl AsRef<Path>) -> Result<Mesh, MeshError> {
         let path = path.as_ref();
         let format = MeshFormat::from_path(path)?;
-        let bytes = std::fs::read(path).map_err(|source| MeshError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = std::fs::read(path).map_err(|error| MeshError::Io { path: path.to_path_buf(), error })?;
         Mesh::from_bytes(format, &bytes, path)
     }
 
@@ -152,11 +144,7 @@ impl Mesh {
     /// let expected = "bad.obj: line 1: face index 3 out of range (the file has 0 vertices)";
     /// assert_eq!(err.to_string(), expected);
     /// ```
-    pub fn from_bytes(
-        format: MeshFormat,
-        bytes: &[u8],
-        path: impl AsRef<Path>,
-    ) -> Result<Mesh, MeshError> {
+    pub fn from_bytes(format: MeshFormat, bytes: &[u8], path: impl AsRef<Path>) -> Result<Mesh, MeshError> {
         let parsed = match format {
             MeshFormat::Obj => obj::parse(bytes),
             MeshFormat::Ply => ply::parse(bytes),
@@ -191,9 +179,7 @@ impl Mesh {
         let n = positions.len();
         for (t, tri) in indices.iter().enumerate() {
             if let Some(&bad) = tri.iter().find(|&&i| i as usize >= n) {
-                return Err(format!(
-                    "triangle {t} uses vertex index {bad}, but there are only {n} vertices"
-                ));
+                return Err(format!("triangle {t} uses vertex index {bad}, but there are only {n} vertices"));
             }
         }
         Ok(Mesh { positions, indices })
@@ -202,9 +188,7 @@ impl Mesh {
     /// A mesh made of independent triangles (three fresh vertices each).
     pub fn from_triangles(triangles: &[Triangle]) -> Result<Mesh, String> {
         let positions = triangles.iter().flat_map(|t| [t.a, t.b, t.c]).collect();
-        let indices = (0..triangles.len() as u32)
-            .map(|i| [3 * i, 3 * i + 1, 3 * i + 2])
-            .collect();
+        let indices = (0..triangles.len() as u32).map(|i| [3 * i, 3 * i + 1, 3 * i + 2]).collect();
         Mesh::new(positions, indices)
     }
 
@@ -231,11 +215,7 @@ impl Mesh {
     /// The corners of triangle `i`.
     pub fn triangle(&self, i: usize) -> Triangle {
         let [a, b, c] = self.indices[i];
-        Triangle::new(
-            self.positions[a as usize],
-            self.positions[b as usize],
-            self.positions[c as usize],
-        )
+        Triangle::new(self.positions[a as usize], self.positions[b as usize], self.positions[c as usize])
     }
 
     /// All triangles in order.
@@ -245,7 +225,6 @@ impl Mesh {
 
     /// The box around all vertices used by triangles (unused vertices do not count).
     pub fn bounds(&self) -> Aabb {
-        self.triangles()
-            .fold(Aabb::EMPTY, |b, t| b.union(&t.bounds()))
+        self.triangles().fold(Aabb::EMPTY, |b, t| b.union(&t.bounds()))
     }
 }

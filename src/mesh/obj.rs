@@ -19,29 +19,18 @@ const SKIPPED: &[&[u8]] = &[
 /// Parses OBJ text into positions and fan-triangulated faces, in file order.
 pub(super) fn parse(bytes: &[u8]) -> Parsed {
     let mut reader = Reader::default();
-    for_each_line(bytes, |number, line| {
-        reader
-            .statement(number, line)
-            .map_err(|e| format!("line {number}: {e}"))
-    })?;
+    for_each_line(bytes, |number, line| reader.statement(number, line).map_err(|e| format!("line {number}: {e}")))?;
     reader.finish()
 }
 
 /// Calls `f` with each logical line and its 1-based number: comments (`#` to the end of the
 /// line) removed, and lines ending in `\` joined to the next one.
-fn for_each_line(
-    bytes: &[u8],
-    mut f: impl FnMut(usize, &[u8]) -> Result<(), String>,
-) -> Result<(), String> {
+fn for_each_line(bytes: &[u8], mut f: impl FnMut(usize, &[u8]) -> Result<(), String>) -> Result<(), String> {
     let mut joined = Vec::new();
     let mut joined_from = 0;
     for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
         let number = i + 1;
-        let line = raw
-            .split(|&b| b == b'#')
-            .next()
-            .unwrap_or_default()
-            .trim_ascii_end();
+        let line = raw.split(|&b| b == b'#').next().unwrap_or_default().trim_ascii_end();
         if let Some(body) = line.strip_suffix(b"\\") {
             if joined.is_empty() {
                 joined_from = number;
@@ -56,11 +45,7 @@ fn for_each_line(
             joined.clear();
         }
     }
-    if joined.is_empty() {
-        Ok(())
-    } else {
-        f(joined_from, &joined)
-    }
+    if joined.is_empty() { Ok(()) } else { f(joined_from, &joined) }
 }
 
 /// The state of a parse: what has been read so far.
@@ -81,9 +66,7 @@ struct Reader {
 impl Reader {
     fn statement(&mut self, number: usize, line: &[u8]) -> Result<(), String> {
         self.line = number;
-        let mut words = line
-            .split(u8::is_ascii_whitespace)
-            .filter(|w| !w.is_empty());
+        let mut words = line.split(u8::is_ascii_whitespace).filter(|w| !w.is_empty());
         let Some(keyword) = words.next() else {
             return Ok(());
         };
@@ -106,10 +89,7 @@ impl Reader {
                 .ok_or_else(|| format!("malformed number {}", quoted(word)))?;
             if let Some(slot) = xyz.get_mut(found) {
                 if !value.is_finite() {
-                    return Err(format!(
-                        "coordinate {} is not a finite 32-bit float",
-                        quoted(word)
-                    ));
+                    return Err(format!("coordinate {} is not a finite 32-bit float", quoted(word)));
                 }
                 *slot = value;
             }
@@ -143,8 +123,7 @@ impl Reader {
             self.forward.push((self.line, furthest));
         }
         let c = &self.corners;
-        self.triangles
-            .extend(c.windows(2).skip(1).map(|w| [c[0], w[0], w[1]]));
+        self.triangles.extend(c.windows(2).skip(1).map(|w| [c[0], w[0], w[1]]));
         Ok(())
     }
 
@@ -165,16 +144,13 @@ impl Reader {
             0 => Err("face index 0 is invalid (OBJ indices start at 1)".into()),
             v if v > 0 => {
                 let v = v as u64;
-                let index = u32::try_from(v - 1)
-                    .map_err(|_| format!("face index {v} out of range (too large)"))?;
+                let index = u32::try_from(v - 1).map_err(|_| format!("face index {v} out of range (too large)"))?;
                 Ok((index, v))
             }
             v => {
                 let back = v.unsigned_abs();
                 if back > count {
-                    return Err(format!(
-                        "face index {v} out of range (only {count} vertices so far)"
-                    ));
+                    return Err(format!("face index {v} out of range (only {count} vertices so far)"));
                 }
                 // count <= u32::MAX + 1 (see `vertex`), so this fits.
                 Ok(((count - back) as u32, 0))
@@ -185,9 +161,7 @@ impl Reader {
     fn finish(self) -> Parsed {
         let count = self.positions.len() as u64;
         if let Some((line, index)) = self.forward.iter().find(|&&(_, index)| index > count) {
-            return Err(format!(
-                "line {line}: face index {index} out of range (the file has {count} vertices)"
-            ));
+            return Err(format!("line {line}: face index {index} out of range (the file has {count} vertices)"));
         }
         Ok((self.positions, self.triangles))
     }

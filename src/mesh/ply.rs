@@ -16,9 +16,7 @@ pub(super) fn parse(bytes: &[u8]) -> Parsed {
     let body = bytes.get(header.body_start..).unwrap_or_default();
     match header.encoding {
         Encoding::Ascii => read_body(&header, Ascii::new(body, header.body_line)),
-        Encoding::LittleEndian => {
-            read_body(&header, Binary::<false>::new(bytes, header.body_start))
-        }
+        Encoding::LittleEndian => read_body(&header, Binary::<false>::new(bytes, header.body_start)),
         Encoding::BigEndian => read_body(&header, Binary::<true>::new(bytes, header.body_start)),
     }
 }
@@ -138,20 +136,14 @@ impl Header {
         if magic.trim_ascii_end() != b"ply" {
             return Err("not a PLY file (it does not start with 'ply')".into());
         }
-        let mut header = Header {
-            encoding: Encoding::Ascii,
-            elements: Vec::new(),
-            body_start: magic.len(),
-            body_line: 2,
-        };
+        let mut header =
+            Header { encoding: Encoding::Ascii, elements: Vec::new(), body_start: magic.len(), body_line: 2 };
         let mut format = None;
         for line in lines {
             let number = header.body_line;
             header.body_start += line.len();
             header.body_line += 1;
-            let done = header
-                .line(line.trim_ascii(), &mut format)
-                .map_err(|e| format!("header line {number}: {e}"))?;
+            let done = header.line(line.trim_ascii(), &mut format).map_err(|e| format!("header line {number}: {e}"))?;
             if done {
                 header.encoding = format.ok_or("the header has no 'format' line")?;
                 return Ok(header);
@@ -163,10 +155,7 @@ impl Header {
     /// Reads one header line; true at `end_header`.
     fn line(&mut self, line: &[u8], format: &mut Option<Encoding>) -> Result<bool, String> {
         // Comments may hold any bytes, so they are recognised before decoding the line.
-        let keyword = line
-            .split(u8::is_ascii_whitespace)
-            .next()
-            .unwrap_or_default();
+        let keyword = line.split(u8::is_ascii_whitespace).next().unwrap_or_default();
         if line.is_empty() || keyword == b"comment" || keyword == b"obj_info" {
             return Ok(false);
         }
@@ -201,45 +190,28 @@ impl Header {
         if must_be_unique && self.elements.iter().any(|e| e.name == name) {
             return Err(format!("a second '{name}' element"));
         }
-        self.elements.push(Element {
-            name: name.into(),
-            count,
-            properties: Vec::new(),
-        });
+        self.elements.push(Element { name: name.into(), count, properties: Vec::new() });
         Ok(())
     }
 
     fn property(&mut self, words: &[&str]) -> Result<(), String> {
-        let scalar = |name: &str| {
-            Scalar::from_name(name)
-                .ok_or_else(|| format!("unknown type {}", quoted(name.as_bytes())))
-        };
+        let scalar =
+            |name: &str| Scalar::from_name(name).ok_or_else(|| format!("unknown type {}", quoted(name.as_bytes())));
         let (kind, name) = match *words {
             ["list", count, item, name] => {
                 let (count, item) = (scalar(count)?, scalar(item)?);
                 if !count.is_integer() {
-                    return Err(format!(
-                        "the count type of list '{name}' is not an integer type"
-                    ));
+                    return Err(format!("the count type of list '{name}' is not an integer type"));
                 }
                 (Kind::List { count, item }, name)
             }
             [ty, name] if ty != "list" => (Kind::Scalar(scalar(ty)?), name),
             _ => {
-                return Err(format!(
-                    "cannot read property {}",
-                    quoted(words.join(" ").as_bytes())
-                ));
+                return Err(format!("cannot read property {}", quoted(words.join(" ").as_bytes())));
             }
         };
-        let element = self
-            .elements
-            .last_mut()
-            .ok_or_else(|| format!("property '{name}' comes before any element"))?;
-        element.properties.push(Property {
-            name: name.into(),
-            kind,
-        });
+        let element = self.elements.last_mut().ok_or_else(|| format!("property '{name}' comes before any element"))?;
+        element.properties.push(Property { name: name.into(), kind });
         Ok(())
     }
 }
@@ -253,10 +225,7 @@ fn parse_format(encoding: &str, version: &str) -> Result<Encoding, String> {
     };
     match version {
         "1.0" => Ok(encoding),
-        _ => Err(format!(
-            "unsupported PLY version {}",
-            quoted(version.as_bytes())
-        )),
+        _ => Err(format!("unsupported PLY version {}", quoted(version.as_bytes()))),
     }
 }
 
@@ -357,37 +326,20 @@ struct Output {
 }
 
 fn read_body<R: Records>(header: &Header, mut records: R) -> Parsed {
-    let vertex_count = header
-        .elements
-        .iter()
-        .find(|e| e.name == "vertex")
-        .map(|e| e.count);
+    let vertex_count = header.elements.iter().find(|e| e.name == "vertex").map(|e| e.count);
     let vertex_count = vertex_count.ok_or("the file has no vertex element")?;
-    let vertex_count = u32::try_from(vertex_count).map_err(|_| {
-        format!(
-            "{vertex_count} vertices are too many (at most {})",
-            u32::MAX
-        )
-    })?;
-    let mut mesh = Output {
-        vertex_count,
-        positions: Vec::new(),
-        triangles: Vec::new(),
-    };
+    let vertex_count = u32::try_from(vertex_count)
+        .map_err(|_| format!("{vertex_count} vertices are too many (at most {})", u32::MAX))?;
+    let mut mesh = Output { vertex_count, positions: Vec::new(), triangles: Vec::new() };
     // Planning every element first reports header problems before any data problem.
-    let plans = header
-        .elements
-        .iter()
-        .map(plan)
-        .collect::<Result<Vec<_>, _>>()?;
+    let plans = header.elements.iter().map(plan).collect::<Result<Vec<_>, _>>()?;
     for (element, actions) in header.elements.iter().zip(&plans) {
         read_element(element, actions, &mut records, &mut mesh).map_err(|(record, stop)| {
             let name = &element.name;
             match stop {
-                Stop::End => format!(
-                    "truncated: expected {} {name} elements, data ends in {name} {record}",
-                    element.count
-                ),
+                Stop::End => {
+                    format!("truncated: expected {} {name} elements, data ends in {name} {record}", element.count)
+                }
                 Stop::Bad(e) => format!("{name} {record} at {}: {e}", records.here()),
             }
         })?;
@@ -408,9 +360,7 @@ fn read_element<R: Records>(
         return Ok(());
     }
     let per_record = actions.len().max(3);
-    let capacity = element
-        .count
-        .min((records.values_left() / per_record) as u64) as usize;
+    let capacity = element.count.min((records.values_left() / per_record) as u64) as usize;
     let is_vertex = element.name == "vertex";
     match element.name.as_str() {
         "vertex" => mesh.positions.reserve(capacity),
@@ -428,11 +378,7 @@ fn read_element<R: Records>(
 
 /// Reads one record, adding any face to `mesh`; returns the coordinates it held (zero for
 /// records without them).
-fn read_record<R: Records>(
-    actions: &[Action],
-    records: &mut R,
-    mesh: &mut Output,
-) -> Result<[f32; 3], Stop> {
+fn read_record<R: Records>(actions: &[Action], records: &mut R, mesh: &mut Output) -> Result<[f32; 3], Stop> {
     records.begin_record()?;
     let mut xyz = [0.0; 3];
     for &action in actions {
@@ -466,9 +412,7 @@ fn list_len<R: Records>(records: &mut R, count: Scalar) -> Result<u64, Stop> {
 /// Reads a face of `n` indices as the triangles (v0, vi, vi+1).
 fn fan<R: Records>(records: &mut R, n: u64, item: Scalar, mesh: &mut Output) -> Result<(), Stop> {
     if n < 3 {
-        return Err(Stop::Bad(format!(
-            "a face needs at least 3 vertices, found {n}"
-        )));
+        return Err(Stop::Bad(format!("a face needs at least 3 vertices, found {n}")));
     }
     let count = mesh.vertex_count;
     let mut index = || {
@@ -501,10 +445,7 @@ impl<'a, const BIG: bool> Binary<'a, BIG> {
     }
 
     fn take<const N: usize>(&mut self) -> Result<[u8; N], Stop> {
-        let chunk = self
-            .bytes
-            .get(self.pos..)
-            .and_then(|rest| rest.first_chunk::<N>());
+        let chunk = self.bytes.get(self.pos..).and_then(|rest| rest.first_chunk::<N>());
         let chunk = *chunk.ok_or(Stop::End)?;
         self.pos += N;
         Ok(chunk)
@@ -515,11 +456,7 @@ impl<'a, const BIG: bool> Binary<'a, BIG> {
 macro_rules! decode {
     ($reader:expr, $t:ty) => {{
         let bytes = $reader.take::<{ size_of::<$t>() }>()?;
-        if BIG {
-            <$t>::from_be_bytes(bytes)
-        } else {
-            <$t>::from_le_bytes(bytes)
-        }
+        if BIG { <$t>::from_be_bytes(bytes) } else { <$t>::from_le_bytes(bytes) }
     }};
 }
 
@@ -549,9 +486,7 @@ impl<const BIG: bool> Records for Binary<'_, BIG> {
 
     fn skip(&mut self, ty: Scalar, n: u64) -> Result<(), Stop> {
         let left = self.bytes.len().saturating_sub(self.pos);
-        let len = usize::try_from(n)
-            .ok()
-            .and_then(|n| n.checked_mul(ty.size()));
+        let len = usize::try_from(n).ok().and_then(|n| n.checked_mul(ty.size()));
         match len {
             Some(len) if len <= left => {
                 self.pos += len;
@@ -572,9 +507,7 @@ impl<const BIG: bool> Records for Binary<'_, BIG> {
     fn finish(self) -> Result<(), String> {
         match self.bytes.len().saturating_sub(self.pos) {
             0 => Ok(()),
-            extra => Err(format!(
-                "{extra} bytes of unexpected data after the last element"
-            )),
+            extra => Err(format!("{extra} bytes of unexpected data after the last element")),
         }
     }
 }
@@ -624,9 +557,7 @@ impl<'a> Ascii<'a> {
     }
 
     fn number<T: std::str::FromStr>(&mut self) -> Result<T, Stop> {
-        let word = self
-            .word()
-            .ok_or_else(|| Stop::Bad("the line ends inside the record".into()))?;
+        let word = self.word().ok_or_else(|| Stop::Bad("the line ends inside the record".into()))?;
         let parsed = std::str::from_utf8(word).ok().and_then(|s| s.parse().ok());
         parsed.ok_or_else(|| Stop::Bad(format!("malformed number {}", quoted(word))))
     }
@@ -646,10 +577,7 @@ impl Records for Ascii<'_> {
         let value = self.number::<i64>()?;
         let (min, max) = ty.range();
         if value < min || value > max {
-            return Err(Stop::Bad(format!(
-                "{value} is out of range for type {}",
-                ty.name()
-            )));
+            return Err(Stop::Bad(format!("{value} is out of range for type {}", ty.name())));
         }
         Ok(value)
     }
@@ -666,19 +594,12 @@ impl Records for Ascii<'_> {
     }
 
     fn begin_record(&mut self) -> Result<(), Stop> {
-        if self.next_line() {
-            Ok(())
-        } else {
-            Err(Stop::End)
-        }
+        if self.next_line() { Ok(()) } else { Err(Stop::End) }
     }
 
     fn end_record(&mut self) -> Result<(), Stop> {
         match self.word() {
-            Some(word) => Err(Stop::Bad(format!(
-                "extra value {} after the record",
-                quoted(word)
-            ))),
+            Some(word) => Err(Stop::Bad(format!("extra value {} after the record", quoted(word)))),
             None => Ok(()),
         }
     }
@@ -694,9 +615,7 @@ impl Records for Ascii<'_> {
     fn finish(mut self) -> Result<(), String> {
         if self.next_line() {
             let line = self.line;
-            Err(format!(
-                "line {line}: unexpected data after the last element"
-            ))
+            Err(format!("line {line}: unexpected data after the last element"))
         } else {
             Ok(())
         }
