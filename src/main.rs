@@ -48,9 +48,9 @@ struct BuildArgs {
     /// Split strategy: sah, endpoints, uniform or uniform:N.
     #[arg(long, default_value = "sah", value_parser = parse_strategy)]
     strategy: Strategy,
-    /// Number of tree levels allowed (1 = one leaf; 0 = round(8 + 1.3 log2 N)).
-    #[arg(long, default_value_t = BuildConfig::default().max_depth)]
-    max_depth: u32,
+    /// Number of tree levels allowed (1 = one leaf; 0 = no explicit limit) [default: round(8 + 1.3 log2 N)].
+    #[arg(long)]
+    max_depth: Option<u32>,
     /// A node with at most this many triangles becomes a leaf.
     #[arg(long, default_value_t = BuildConfig::default().min_triangles)]
     min_triangles: u32,

@@ -87,7 +87,14 @@ fn config() -> impl Strategy<Value = BuildConfig> {
         Just(SplitStrategy::Uniform { samples: 100 }),
         (1u32..8).prop_map(|samples| SplitStrategy::Uniform { samples }),
     ];
-    (strategy, prop_oneof![Just(1u32), Just(2), Just(8), Just(0)], 0u32..4, any::<bool>(), 0.0f32..0.9, 1.0f32..200.0)
+    (
+        strategy,
+        prop_oneof![Just(Some(1u32)), Just(Some(2)), Just(Some(8)), Just(Some(0)), Just(None)],
+        0u32..4,
+        any::<bool>(),
+        0.0f32..0.9,
+        1.0f32..200.0,
+    )
         .prop_map(|(strategy, max_depth, min_triangles, allow_empty_leaves, empty_bonus, ci)| BuildConfig {
             strategy,
             max_depth,

@@ -32,7 +32,7 @@ fn hand_check_split_between_three_and_four() {
             cost_traversal: 1.0,
             cost_intersection: 80.0,
             min_triangles: 3,
-            max_depth: 1000,
+            max_depth: Some(1000),
             allow_empty_leaves: false,
             ..BuildConfig::default()
         };
@@ -55,7 +55,7 @@ fn hand_check_expensive_traversal_gives_one_leaf() {
             cost_traversal: 1000.0,
             cost_intersection: 64.0,
             min_triangles: 1,
-            max_depth: 1000,
+            max_depth: Some(1000),
             allow_empty_leaves: false,
             ..BuildConfig::default()
         };
@@ -68,7 +68,7 @@ fn hand_check_expensive_traversal_gives_one_leaf() {
 #[test]
 fn one_level_is_a_single_leaf_that_tests_everything() {
     let mesh = six_triangles();
-    let tree = KdTree::build(&mesh, &BuildConfig { max_depth: 1, ..BuildConfig::default() });
+    let tree = KdTree::build(&mesh, &BuildConfig { max_depth: Some(1), ..BuildConfig::default() });
     assert_eq!(tree.nodes().len(), 1);
     let ray = Ray::new(Vec3::new(0.5, 0.2, 1.0), Vec3::NEG_Z);
     let (hit, stats) = tree.intersect_with_stats(&ray);
@@ -109,7 +109,7 @@ fn structure_holds_on_a_random_soup() {
     let mesh = Mesh::from_triangles(&tris).unwrap();
     for strategy in [Strategy::Sah, Strategy::Endpoints, Strategy::Uniform { samples: 16 }] {
         for allow_empty_leaves in [true, false] {
-            for max_depth in [0, 3, 12] {
+            for max_depth in [None, Some(0), Some(3), Some(12)] {
                 let config = BuildConfig { strategy, allow_empty_leaves, max_depth, ..BuildConfig::default() };
                 let tree = KdTree::build(&mesh, &config);
                 check_structure(&tree, &mesh, &config).unwrap_or_else(|e| panic!("{config:?}: {e}"));

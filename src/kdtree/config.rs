@@ -76,9 +76,10 @@ pub struct BuildConfig {
     pub cost_intersection: f32,
     /// Fraction of the intersection cost forgiven when a split cuts off empty space (0..1).
     pub empty_bonus: f32,
-    /// Number of levels allowed: 1 = a single root leaf; 0 = the default
-    /// `round(8 + 1.3 log2 N)`, capped at [`MAX_LEVELS`].
-    pub max_depth: u32,
+    /// Number of levels allowed: `Some(1)` = a single root leaf; `Some(0)` = no explicit limit;
+    /// `None` = the default `round(8 + 1.3 log2 N)`. Always capped at [`MAX_LEVELS`], the size
+    /// of the traversal stack.
+    pub max_depth: Option<u32>,
     /// A node with at most this many triangles becomes a leaf.
     pub min_triangles: u32,
     /// Whether splits may produce empty children (empty-space cut-offs).
@@ -92,7 +93,7 @@ impl Default for BuildConfig {
             cost_traversal: 1.0,
             cost_intersection: 80.0,
             empty_bonus: 0.2,
-            max_depth: 0,
+            max_depth: None,
             min_triangles: 1,
             allow_empty_leaves: true,
         }
@@ -107,8 +108,11 @@ impl BuildConfig {
 
     /// Levels actually allowed for `n` triangles, after defaults and the hard cap.
     pub fn levels_for(&self, n: usize) -> u32 {
-        let wanted = if self.max_depth == 0 { Self::default_levels(n) } else { self.max_depth };
-        wanted.min(MAX_LEVELS)
+        match self.max_depth {
+            None => Self::default_levels(n).min(MAX_LEVELS),
+            Some(0) => MAX_LEVELS,
+            Some(levels) => levels.min(MAX_LEVELS),
+        }
     }
 
     /// Checks that the numbers make sense, with a message naming the bad setting.

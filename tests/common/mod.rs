@@ -62,8 +62,10 @@ pub fn check_structure(tree: &KdTree, mesh: &Mesh, config: &BuildConfig) -> Resu
         } else {
             let (l, r) = (i + 1, node.right_child() as usize);
             let parent_tris = distinct(tree, i);
+            // An empty-space cut-off keeps every triangle on one side (in a smaller cell).
+            let cut_off = config.allow_empty_leaves && (below[l] == 0 || below[r] == 0);
             for c in [l, r] {
-                if distinct(tree, c) >= parent_tris {
+                if !cut_off && distinct(tree, c) >= parent_tris {
                     result = Err(format!("node {i}: child {c} is not smaller than its parent"));
                 }
                 if !config.allow_empty_leaves && below[c] == 0 {

@@ -148,8 +148,18 @@ impl<'a> Builder<'a> {
 
     /// True when a split with these counts is allowed at all.
     #[inline]
+    ///
+    /// A split must leave each child with fewer triangles than the parent, so that the build
+    /// always makes progress. The one exception is an empty-space cut-off (allowed only with
+    /// `allow_empty_leaves`): one child is empty and the other keeps every triangle in a
+    /// strictly smaller cell. Candidates lie strictly inside the cell and a cut-off leaves no
+    /// candidate between the cell's new face and the geometry on that side, so at most two
+    /// cut-offs per axis can follow each other before a real split or a leaf.
     pub fn admissible(&self, n: usize, n_left: usize, n_right: usize) -> bool {
-        n_left < n && n_right < n && (self.config.allow_empty_leaves || (n_left > 0 && n_right > 0))
+        if n_left == 0 || n_right == 0 {
+            return self.config.allow_empty_leaves && n_left.max(n_right) == n;
+        }
+        n_left < n && n_right < n
     }
 
     /// SAH cost of splitting `cell` at `axis = position` with these counts.
