@@ -12,3 +12,8 @@ pub mod kdtree;
 pub mod mesh;
 pub mod query;
 pub mod tools;
+
+/// The README's examples, compiled and run by `cargo test`.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;
