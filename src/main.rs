@@ -180,8 +180,8 @@ struct DotArgs {
     /// dot, svg or png (svg and png run Graphviz `dot`).
     #[arg(long, default_value = "dot", value_parser = ["dot", "svg", "png"])]
     format: String,
-    /// Draw only this many levels below the root.
-    #[arg(long)]
+    /// Draw only the top D levels (1 = the root alone); each subtree below is one marker.
+    #[arg(long, value_name = "D", value_parser = clap::value_parser!(u32).range(1..))]
     depth: Option<u32>,
     #[command(flatten)]
     build: BuildArgs,
@@ -506,9 +506,8 @@ fn render_image(a: RenderArgs) -> Result<()> {
         let tree = build(&mesh, &a.build)?;
         match a.heatmap {
             Some(kind) => {
-                let (image, max) = render::heatmap(&tree, &view, kind, &tick);
-                let what = if kind == Heatmap::Nodes { "visited nodes" } else { "triangle tests" };
-                println!("heatmap of {what} per pixel: black = 0, pale yellow = {max}");
+                let (image, scale) = render::heatmap(&tree, &view, kind, &tick);
+                println!("heatmap of {}: {}", kind.caption(), scale_line(&scale));
                 image
             }
             None => render::render(&tree, &view, a.shade, &tick),
@@ -516,6 +515,16 @@ fn render_image(a: RenderArgs) -> Result<()> {
     };
     bar.finish_and_clear();
     image.write_png(&a.out)
+}
+
+/// How to read a heatmap's colours.
+fn scale_line(scale: &render::HeatScale) -> String {
+    format!(
+        "black = 0 ... pale yellow >= {} ({}th percentile of the non-zero pixels; max {})",
+        scale.top,
+        render::HeatScale::PERCENTILE,
+        scale.max
+    )
 }
 
 /// The bundled mesh the demo runs on.
@@ -545,10 +554,10 @@ fn demo(a: DemoArgs) -> Result<()> {
     image.write_png(&render_path)?;
     println!("wrote {}", render_path.display());
 
-    let (heat, max) = render::heatmap(&tree, &view, Heatmap::Nodes, &|| {});
+    let (heat, scale) = render::heatmap(&tree, &view, Heatmap::Nodes, &|| {});
     let heat_path = a.out.join("bunny-heatmap-nodes.png");
     heat.write_png(&heat_path)?;
-    println!("wrote {} (visited nodes per pixel, 0 = black .. {max} = pale yellow)", heat_path.display());
+    println!("wrote {} ({}: {})", heat_path.display(), Heatmap::Nodes.caption(), scale_line(&scale));
 
     let dot_path = a.out.join("bunny-tree.dot");
     write_tree_picture(&tree, &dot_path, "dot", Some(5))?;

@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod dot;
+mod font;
 pub mod rays;
 pub mod raysfile;
 pub mod render;
