@@ -178,50 +178,177 @@ fn bad_input_gives_one_line_and_exit_2() {
     fails(&["frobnicate"]);
 }
 
+/// The statements of a dot file as the tests read it: node declarations and edges, after
+/// checking that quotes and braces balance.
+struct DotGraph {
+    declared: Vec<String>,
+    edges: Vec<(String, String)>,
+}
+
+fn parse_dot(text: &str) -> DotGraph {
+    // Drop quoted strings (labels may hold anything), minding escaped quotes.
+    let mut bare = String::new();
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '"' {
+            loop {
+                match chars.next() {
+                    Some('\\') => {
+                        chars.next();
+                    }
+                    Some('"') => break,
+                    Some(_) => {}
+                    None => panic!("unterminated string"),
+                }
+            }
+            bare.push_str("\"\"");
+        } else {
+            bare.push(c);
+        }
+    }
+    let mut depth = 0i32;
+    for c in bare.chars() {
+        match c {
+            '{' | '[' => depth += 1,
+            '}' | ']' => depth -= 1,
+            _ => {}
+        }
+        assert!(depth >= 0, "a closing brace without an opening one");
+    }
+    assert_eq!(depth, 0, "braces do not balance");
+    let body = bare.trim().strip_prefix("digraph kdtree {").expect("a digraph named kdtree").strip_suffix('}').unwrap();
+    let mut graph = DotGraph { declared: Vec::new(), edges: Vec::new() };
+    for statement in body.split(';').map(str::trim).filter(|st| !st.is_empty()) {
+        let head = statement.split('[').next().unwrap().trim();
+        if let Some((from, to)) = head.split_once("->") {
+            graph.edges.push((from.trim().to_string(), to.trim().to_string()));
+        } else if !["graph", "node", "edge"].contains(&head) {
+            assert!(head.chars().all(|c| c.is_ascii_alphanumeric()), "odd statement {statement}");
+            graph.declared.push(head.to_string());
+        }
+    }
+    graph
+}
+
+/// Parses a dot file and checks it draws a tree: every name declared once, every edge between
+/// declared names, every node but the root the target of exactly one edge.
+fn check_dot_tree(text: &str) -> DotGraph {
+    let graph = parse_dot(text);
+    let mut names = std::collections::HashSet::new();
+    for name in &graph.declared {
+        assert!(names.insert(name.as_str()), "{name} declared twice");
+    }
+    let mut parents = std::collections::HashMap::new();
+    for (from, to) in &graph.edges {
+        assert!(names.contains(from.as_str()) && names.contains(to.as_str()), "edge {from} -> {to}");
+        assert!(parents.insert(to.as_str(), from.as_str()).is_none(), "{to} has two parents");
+    }
+    assert!(names.contains("NODE0") && !parents.contains_key("NODE0"));
+    assert_eq!(parents.len(), names.len() - 1, "every node but the root has a parent");
+    graph
+}
+
 #[test]
 fn dot_has_one_graph_node_per_tree_node_and_one_edge_per_child() {
     let dir = temp_dir();
-    let out = dir.path().join("tree.dot");
     let mesh = common::asset("spot.ply");
+    let info: Value = serde_json::from_str(&ok(&["info", s(&mesh), "--json"])).unwrap();
+    let out = dir.path().join("tree.dot");
     ok(&["dot", s(&mesh), "-o", s(&out)]);
     let text = std::fs::read_to_string(&out).unwrap();
-    let info: Value = serde_json::from_str(&ok(&["info", s(&mesh), "--json"])).unwrap();
+    let graph = check_dot_tree(&text);
     let nodes = info["nodes"].as_u64().unwrap() as usize;
-    assert!(text.starts_with("digraph kdtree {") && text.trim_end().ends_with('}'));
-    let declared = text.lines().filter(|l| l.trim_start().starts_with("NODE") && l.contains("[label=")).count();
-    let edges = text.lines().filter(|l| l.contains("->")).count();
-    assert_eq!(declared, nodes);
-    assert_eq!(edges, nodes - 1);
-    for i in 0..nodes {
-        assert!(text.contains(&format!("NODE{i} [")), "NODE{i} missing");
+    let mut declared = graph.declared.clone();
+    declared.sort_by_key(|name| name.strip_prefix("NODE").and_then(|i| i.parse::<usize>().ok()));
+    assert!(declared.iter().enumerate().all(|(i, name)| *name == format!("NODE{i}")), "NODE0 .. NODE{}", nodes - 1);
+    assert_eq!(declared.len(), nodes);
+    assert_eq!(graph.edges.len(), nodes - 1);
+    assert!(text.contains("SplitPosition: ") && text.contains(" subtriangles\""));
+    // A tree small enough to have leaves near the root.
+    let cube_out = dir.path().join("cube.dot");
+    ok(&["dot", s(&cube(dir.path())), "-o", s(&cube_out)]);
+    let text = std::fs::read_to_string(&cube_out).unwrap();
+    check_dot_tree(&text);
+    assert!(text.contains(" triangles\""));
+}
+
+/// Depth of every node of a `dump --json` tree (root 0).
+fn node_depths(dump: &Value) -> Vec<u32> {
+    let nodes = dump["nodes"].as_array().unwrap();
+    let mut depth = vec![0u32; nodes.len()];
+    for (i, n) in nodes.iter().enumerate() {
+        if n["leaf"] == false {
+            depth[i + 1] = depth[i] + 1;
+            depth[n["right"].as_u64().unwrap() as usize] = depth[i] + 1;
+        }
     }
+    depth
+}
+
+#[test]
+fn dot_depth_limit_draws_the_top_levels_and_marks_the_rest() {
+    let dir = temp_dir();
+    let mesh = common::asset("spot.ply");
+    let dump: Value = serde_json::from_str(&ok(&["dump", s(&mesh), "--json"])).unwrap();
+    let depths = node_depths(&dump);
+    for levels in [1u32, 4] {
+        let out = dir.path().join("top.dot");
+        ok(&["dot", s(&mesh), "-o", s(&out), "--depth", &levels.to_string()]);
+        let text = std::fs::read_to_string(&out).unwrap();
+        let graph = check_dot_tree(&text);
+        let drawn = graph.declared.iter().filter(|n| n.starts_with("NODE")).count();
+        let markers = graph.declared.iter().filter(|n| n.starts_with("MORE")).count();
+        assert_eq!(drawn, depths.iter().filter(|&&d| d < levels).count(), "{levels} levels");
+        assert_eq!(markers, depths.iter().filter(|&&d| d == levels).count(), "{levels} levels");
+        assert!(markers > 0 && text.contains("more nodes"), "collapsed subtrees are marked");
+    }
+    fails(&["dot", s(&mesh), "-o", s(&dir.path().join("x.dot")), "--depth", "0"]);
+}
+
+/// Whether Graphviz `dot` runs here.
+fn graphviz_installed() -> bool {
+    Command::new("dot").arg("-V").output().is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn svg_and_png_through_graphviz() {
+    if !graphviz_installed() {
+        eprintln!("note: Graphviz is not installed; skipping the svg and png checks (apt-get install graphviz)");
+        return;
+    }
+    let dir = temp_dir();
+    let mesh = common::asset("spot.ply");
+    let svg = dir.path().join("tree.svg");
+    ok(&["dot", s(&mesh), "-o", s(&svg), "--format", "svg", "--depth", "4"]);
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(text.contains("<svg") && text.trim_end().ends_with("</svg>"), "not an SVG");
     assert!(text.contains("SplitPosition: "));
-    assert!(text.contains(" subtriangles"));
+    check_dot_tree(&std::fs::read_to_string(dir.path().join("tree.dot")).unwrap());
+    let png = dir.path().join("tree.png");
+    ok(&["dot", s(&mesh), "-o", s(&png), "--format", "png", "--depth", "4"]);
+    let decoder = png::Decoder::new(std::fs::File::open(&png).unwrap());
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let frame = reader.next_frame(&mut buf).expect("a PNG that decodes");
+    assert!(frame.width > 100 && frame.height > 50, "{}x{}", frame.width, frame.height);
 }
 
 #[test]
-fn dot_depth_limit_collapses_subtrees() {
+fn svg_and_png_without_graphviz_still_write_the_dot_file() {
     let dir = temp_dir();
-    let out = dir.path().join("top.dot");
-    ok(&["dot", &bunny(), "-o", s(&out), "--depth", "3"]);
-    let text = std::fs::read_to_string(&out).unwrap();
-    let declared = text.lines().filter(|l| l.trim_start().starts_with("NODE") && l.contains("[label=")).count();
-    assert!(declared <= 15, "{declared} nodes drawn for 3 levels");
-    assert!(text.contains("MORE"), "collapsed subtrees are marked");
-}
-
-#[test]
-fn svg_without_graphviz_still_writes_the_dot_file() {
-    let dir = temp_dir();
-    let out = dir.path().join("tree.svg");
     let mesh = cube(dir.path());
-    let result = Command::new(env!("CARGO_BIN_EXE_kdray"))
-        .args(["dot", s(&mesh), "-o", s(&out), "--format", "svg"])
-        .env("PATH", "")
-        .output()
-        .unwrap();
-    assert_eq!(result.status.code(), Some(2));
-    let err = String::from_utf8(result.stderr).unwrap();
-    assert!(err.contains("apt-get install graphviz"), "{err}");
-    assert!(dir.path().join("tree.dot").exists());
+    for format in ["svg", "png"] {
+        let out = dir.path().join(format!("tree-{format}.{format}"));
+        let result = Command::new(env!("CARGO_BIN_EXE_kdray"))
+            .args(["dot", s(&mesh), "-o", s(&out), "--format", format])
+            .env("PATH", "")
+            .output()
+            .unwrap();
+        assert_eq!(result.status.code(), Some(2));
+        let err = String::from_utf8(result.stderr).unwrap();
+        assert_eq!(err.trim_end().lines().count(), 1, "one-line message expected, got: {err}");
+        assert!(err.contains("apt-get install graphviz") && err.contains(&format!("tree-{format}.dot")), "{err}");
+        assert!(!out.exists());
+        check_dot_tree(&std::fs::read_to_string(dir.path().join(format!("tree-{format}.dot"))).unwrap());
+    }
 }

@@ -54,9 +54,21 @@ fn heatmaps_have_the_requested_size_and_print_their_scale() {
             "--heatmap",
             kind,
         ]);
-        assert!(text.contains("black = 0"), "{text}");
+        // "... black = 0 ... pale yellow >= P (99th percentile of the non-zero pixels; max M)"
+        let number_after = |key: &str| -> u64 {
+            let rest = &text[text.find(key).unwrap_or_else(|| panic!("no '{key}' in {text}")) + key.len()..];
+            rest.split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
+        };
+        assert!(text.contains("black = 0 ... "), "{text}");
+        let (top, max) = (number_after("pale yellow >= "), number_after("max "));
+        assert!(1 <= top && top <= max, "{text}");
         let (w, h, _) = decode(&out);
         assert_eq!((w, h), (50, 30));
+        // Large enough for a legend with labels.
+        let big = dir.path().join(format!("{kind}-big.png"));
+        render(&[mesh.to_str().unwrap(), "-o", big.to_str().unwrap(), "--heatmap", kind]);
+        let (w, h, _) = decode(&big);
+        assert_eq!((w, h), (640, 480));
     }
 }
 
