@@ -498,22 +498,24 @@ fn row_progress(rows: u32) -> ProgressBar {
 fn render_image(a: RenderArgs) -> Result<()> {
     let mesh = load(&a.mesh)?;
     let view = view_from(&a, &mesh.bounds())?;
+    // The tree is built (under its own spinner) before the progress bar appears.
+    let tree = if a.brute_force { None } else { Some(build(&mesh, &a.build)?) };
     let bar = row_progress(view.height);
     let tick = || bar.inc(1);
-    let image = if a.brute_force {
-        render::render(&BruteForce::new(&mesh), &view, a.shade, &tick)
-    } else {
-        let tree = build(&mesh, &a.build)?;
-        match a.heatmap {
-            Some(kind) => {
-                let (image, scale) = render::heatmap(&tree, &view, kind, &tick);
-                println!("heatmap of {}: {}", kind.caption(), scale_line(&scale));
-                image
-            }
-            None => render::render(&tree, &view, a.shade, &tick),
+    let mut scale = None;
+    let image = match (&tree, a.heatmap) {
+        (None, _) => render::render(&BruteForce::new(&mesh), &view, a.shade, &tick),
+        (Some(tree), Some(kind)) => {
+            let (image, s) = render::heatmap(tree, &view, kind, &tick);
+            scale = Some((kind, s));
+            image
         }
+        (Some(tree), None) => render::render(tree, &view, a.shade, &tick),
     };
     bar.finish_and_clear();
+    if let Some((kind, s)) = scale {
+        println!("heatmap of {}: {}", kind.caption(), scale_line(&s));
+    }
     image.write_png(&a.out)
 }
 

@@ -7,6 +7,8 @@ use std::process::Command;
 fn render(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_kdray")).arg("render").args(args).output().unwrap();
     assert!(out.status.success(), "render {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    // stderr is a pipe here, not a terminal: no spinner, no progress bar, nothing at all.
+    assert!(out.stderr.is_empty(), "render {args:?} wrote to stderr: {}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap()
 }
 

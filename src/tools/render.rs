@@ -5,6 +5,8 @@ use crate::geometry::{Hit, Ray, Vec3};
 use crate::kdtree::KdTree;
 use crate::query::Intersector;
 use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -104,11 +106,11 @@ const BACKGROUND: [u8; 3] = [30, 30, 38];
 pub fn render(engine: &dyn Intersector, view: &View, shade: Shade, on_row: &(dyn Fn() + Sync)) -> Image {
     // Secondary rays are lifted off surfaces by a fraction of this distance.
     let scale = view.target_distance().max(f32::MIN_POSITIVE);
-    let rgb = rows(view, on_row, |ray| {
+    let rgb = rows(view, on_row, |pixel, ray| {
         let Some(hit) = engine.closest_hit(ray) else {
             return BACKGROUND;
         };
-        shade_hit(engine, ray, &hit, shade, scale)
+        shade_hit(engine, ray, &hit, shade, scale, pixel)
     });
     Image { width: view.width, height: view.height, rgb }
 }
@@ -301,13 +303,14 @@ pub fn colour_scale(x: f32) -> [u8; 3] {
     out
 }
 
-fn rows(view: &View, on_row: &(dyn Fn() + Sync), pixel: impl Fn(&Ray) -> [u8; 3] + Sync) -> Vec<u8> {
+/// The image row by row in parallel; `pixel` gets the pixel's index (row-major) and its ray.
+fn rows(view: &View, on_row: &(dyn Fn() + Sync), pixel: impl Fn(u64, &Ray) -> [u8; 3] + Sync) -> Vec<u8> {
     let w = view.width as usize;
     let mut rgb = vec![0u8; w * view.height as usize * 3];
     rgb.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
         for x in 0..w {
             let ray = view.camera.pixel_ray(x as u32, y as u32, view.width, view.height);
-            row[x * 3..x * 3 + 3].copy_from_slice(&pixel(&ray));
+            row[x * 3..x * 3 + 3].copy_from_slice(&pixel((y * w + x) as u64, &ray));
         }
         on_row();
     });
@@ -320,7 +323,7 @@ impl View {
     }
 }
 
-fn shade_hit(engine: &dyn Intersector, ray: &Ray, hit: &Hit, shade: Shade, scale: f32) -> [u8; 3] {
+fn shade_hit(engine: &dyn Intersector, ray: &Ray, hit: &Hit, shade: Shade, scale: f32, pixel: u64) -> [u8; 3] {
     let Some(tri) = engine.triangle(hit.triangle) else {
         return BACKGROUND;
     };
@@ -339,10 +342,14 @@ fn shade_hit(engine: &dyn Intersector, ray: &Ray, hit: &Hit, shade: Shade, scale
         }
         Shade::Ao(samples) => {
             let (t, b) = n.any_orthonormal_pair();
+            // One Halton pattern for all pixels, shifted by a per-pixel offset seeded with the
+            // pixel's index: reproducible (and the same for every engine), and noise instead of
+            // the contour bands a pattern shared unshifted would draw.
+            let mut rng = Pcg64Mcg::seed_from_u64(pixel);
+            let (du, dv): (f32, f32) = (rng.r#gen(), rng.r#gen());
             let open = (0..samples)
                 .filter(|&i| {
-                    // A fixed per-pixel pattern (no randomness) keeps renders reproducible.
-                    let (u, v) = (halton(i + 1, 2), halton(i + 1, 3));
+                    let (u, v) = ((halton(i + 1, 2) + du).fract(), (halton(i + 1, 3) + dv).fract());
                     let r = u.sqrt();
                     let phi = std::f32::consts::TAU * v;
                     let d = t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u).max(0.0).sqrt();
