@@ -352,3 +352,24 @@ fn svg_and_png_without_graphviz_still_write_the_dot_file() {
         check_dot_tree(&std::fs::read_to_string(dir.path().join(format!("tree-{format}.dot"))).unwrap());
     }
 }
+
+#[test]
+fn demo_writes_a_render_a_heatmap_and_a_tree_even_without_graphviz() {
+    let dir = temp_dir();
+    let out = dir.path().join("demo");
+    let result =
+        Command::new(env!("CARGO_BIN_EXE_kdray")).args(["demo", "--out", s(&out)]).env("PATH", "").output().unwrap();
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(result.status.success(), "demo failed: {}", String::from_utf8_lossy(&result.stderr));
+    assert!(stdout.contains("apt-get install graphviz"), "says how to get the svg: {stdout}");
+    for name in ["bunny.png", "bunny-heatmap-nodes.png"] {
+        let decoder = png::Decoder::new(std::fs::File::open(out.join(name)).unwrap());
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let frame = reader.next_frame(&mut buf).unwrap();
+        assert_eq!((frame.width, frame.height), (800, 600), "{name}");
+    }
+    let graph = check_dot_tree(&std::fs::read_to_string(out.join("bunny-tree.dot")).unwrap());
+    assert!(graph.declared.iter().any(|n| n.starts_with("MORE")), "the top levels only");
+    assert!(!out.join("bunny-tree.svg").exists());
+}
