@@ -87,6 +87,20 @@ impl Aabb {
         other.is_empty() || (other.min.cmpge(self.min).all() && other.max.cmple(self.max).all())
     }
 
+    /// Surface areas of the two halves cut by the plane `axis = position`, without building
+    /// them (the inner loop of the split search calls this for every candidate).
+    #[inline]
+    pub fn split_areas(&self, axis: Axis, position: f32) -> (f64, f64) {
+        let e = self.extent();
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        let (eu, ev) = (e[u] as f64, e[v] as f64);
+        let cap = eu * ev;
+        let ring = eu + ev;
+        let left = (position as f64 - self.min[axis] as f64).max(0.0);
+        let right = (self.max[axis] as f64 - position as f64).max(0.0);
+        (2.0 * (cap + left * ring), 2.0 * (cap + right * ring))
+    }
+
     /// The two halves of the box cut by the plane `axis = position`.
     pub fn split(&self, axis: Axis, position: f32) -> (Aabb, Aabb) {
         let mut left = *self;

@@ -48,20 +48,29 @@ impl Triangle {
     /// assert_eq!((b.min.x, b.max.x, b.max.y), (1.0, 2.0, 1.0));
     /// ```
     pub fn clipped_bounds(&self, cell: &Aabb) -> Option<Aabb> {
-        let mut poly: Vec<[f64; 3]> =
-            [self.a, self.b, self.c].iter().map(|p| [p.x as f64, p.y as f64, p.z as f64]).collect();
-        let mut next = Vec::with_capacity(9);
+        let mut poly = Polygon::default();
+        for p in [self.a, self.b, self.c] {
+            poly.push([p.x as f64, p.y as f64, p.z as f64]);
+        }
+        let mut next = Polygon::default();
+        let tri_box = self.bounds();
         for axis in 0..3 {
             for (bound, keep_below) in [(cell.min[axis] as f64, false), (cell.max[axis] as f64, true)] {
+                // A plane the triangle does not cross cuts nothing off.
+                let inside =
+                    if keep_below { tri_box.max[axis] as f64 <= bound } else { tri_box.min[axis] as f64 >= bound };
+                if inside {
+                    continue;
+                }
                 clip_polygon(&poly, axis, bound, keep_below, &mut next);
                 std::mem::swap(&mut poly, &mut next);
-                if poly.is_empty() {
+                if poly.len == 0 {
                     return None;
                 }
             }
         }
         let mut b = Aabb::EMPTY;
-        for p in &poly {
+        for p in &poly.points[..poly.len] {
             b.min = b.min.min(Vec3::from_array(p.map(round_down)));
             b.max = b.max.max(Vec3::from_array(p.map(round_up)));
         }
@@ -75,13 +84,29 @@ impl Triangle {
     }
 }
 
+/// A convex polygon on the stack: a triangle clipped by the six planes of a box has at most
+/// nine corners.
+#[derive(Default)]
+struct Polygon {
+    points: [[f64; 3]; 9],
+    len: usize,
+}
+
+impl Polygon {
+    fn push(&mut self, p: [f64; 3]) {
+        self.points[self.len] = p;
+        self.len += 1;
+    }
+}
+
 /// One Sutherland-Hodgman step: the part of `poly` on one side of the plane `axis = bound`
 /// (below it when `keep_below`), written to `out`.
-fn clip_polygon(poly: &[[f64; 3]], axis: usize, bound: f64, keep_below: bool, out: &mut Vec<[f64; 3]>) {
-    out.clear();
+fn clip_polygon(poly: &Polygon, axis: usize, bound: f64, keep_below: bool, out: &mut Polygon) {
+    out.len = 0;
     let inside = |p: &[f64; 3]| if keep_below { p[axis] <= bound } else { p[axis] >= bound };
-    for (i, cur) in poly.iter().enumerate() {
-        let prev = &poly[(i + poly.len() - 1) % poly.len()];
+    let points = &poly.points[..poly.len];
+    for (i, cur) in points.iter().enumerate() {
+        let prev = &points[(i + points.len() - 1) % points.len()];
         let (cur_in, prev_in) = (inside(cur), inside(prev));
         if cur_in != prev_in {
             let t = (bound - prev[axis]) / (cur[axis] - prev[axis]);

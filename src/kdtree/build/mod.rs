@@ -29,6 +29,17 @@ pub(crate) struct Split {
     pub cost: f64,
     /// Where triangles lying in the plane go (the event sweep picks the cheaper side).
     pub planar_left: bool,
+    /// Triangles on each side.
+    pub n_left: usize,
+    pub n_right: usize,
+}
+
+impl Split {
+    /// True for an empty-space cut-off: one side gets nothing, the other everything. Its
+    /// triangles' boxes lie inside the non-empty child already, so they move there unchanged.
+    pub fn is_cut_off(&self) -> bool {
+        self.n_left == 0 || self.n_right == 0
+    }
 }
 
 /// The triangles of one node in the form a strategy works on.
@@ -71,8 +82,10 @@ impl Subtree {
     }
 }
 
-/// Nodes with at least this many references build their two children in parallel.
-const PARALLEL_MIN_PRIMS: usize = 4096;
+/// Nodes with at least this many references build their two children in parallel. Each
+/// parallel level copies its subtrees once when appending them, so the threshold is high
+/// enough to keep only a handful of such levels (dozens of tasks for a million triangles).
+const PARALLEL_MIN_PRIMS: usize = 32 * 1024;
 
 /// State shared by the whole build.
 pub(crate) struct Builder<'a> {
@@ -165,7 +178,7 @@ impl<'a> Builder<'a> {
     /// SAH cost of splitting `cell` at `axis = position` with these counts.
     #[inline]
     pub fn split_cost(&self, cell: &Aabb, axis: Axis, position: f32, n_left: usize, n_right: usize) -> f64 {
-        let (l, r) = cell.split(axis, position);
-        self.cost.split(cell.surface_area(), l.surface_area(), r.surface_area(), n_left, n_right)
+        let (left, right) = cell.split_areas(axis, position);
+        self.cost.split(cell.surface_area(), left, right, n_left, n_right)
     }
 }

@@ -26,6 +26,11 @@ impl NodeWork for PrimList {
     /// Clips each reference box to its child's cell (box against box, not the triangle:
     /// that refinement is the event sweep's "perfect splits"). Order is kept.
     fn split(self, _: &Builder, split: &Split, left_cell: &Aabb, right_cell: &Aabb) -> (Self, Self) {
+        let candidates = self.candidates;
+        if split.is_cut_off() {
+            let empty = PrimList { prims: Vec::new(), candidates };
+            return if split.n_left == 0 { (empty, self) } else { (self, empty) };
+        }
         let mut left = Vec::with_capacity(self.prims.len() / 2 + 1);
         let mut right = Vec::with_capacity(self.prims.len() / 2 + 1);
         for p in &self.prims {
@@ -37,7 +42,6 @@ impl NodeWork for PrimList {
                 right.push(Prim { tri: p.tri, bounds: p.bounds.intersection(right_cell) });
             }
         }
-        let candidates = self.candidates;
         (PrimList { prims: left, candidates }, PrimList { prims: right, candidates })
     }
 
@@ -117,7 +121,7 @@ fn best_split(builder: &Builder, cell: &Aabb, prims: &[Prim], candidates: Candid
             }
             let cost = builder.split_cost(cell, axis, s, nl, nr);
             if best.is_none_or(|b| cost < b.cost) {
-                best = Some(Split { axis, position: s, cost, planar_left: true });
+                best = Some(Split { axis, position: s, cost, planar_left: true, n_left: nl, n_right: nr });
             }
         };
         match candidates {

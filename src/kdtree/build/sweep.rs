@@ -111,6 +111,7 @@ impl EventNode {
         }
         let n = self.prims.len();
         let events = &self.events[axis];
+        let area_parent = cell.surface_area();
         let (mut n_left, mut n_right) = (0usize, n);
         let mut best: Option<Split> = None;
         let mut i = 0;
@@ -133,9 +134,10 @@ impl EventNode {
                     if !builder.admissible(n, nl, nr) {
                         continue;
                     }
-                    let cost = builder.split_cost(cell, axis, position, nl, nr);
+                    let (area_left, area_right) = cell.split_areas(axis, position);
+                    let cost = builder.cost.split(area_parent, area_left, area_right, nl, nr);
                     if best.is_none_or(|b| cost < b.cost) {
-                        best = Some(Split { axis, position, cost, planar_left });
+                        best = Some(Split { axis, position, cost, planar_left, n_left: nl, n_right: nr });
                     }
                 }
             }
@@ -215,6 +217,10 @@ impl NodeWork for EventNode {
     }
 
     fn split(self, builder: &Builder, split: &Split, left_cell: &Aabb, right_cell: &Aabb) -> (Self, Self) {
+        if split.is_cut_off() {
+            let empty = EventNode { prims: Vec::new(), events: [Vec::new(), Vec::new(), Vec::new()] };
+            return if split.n_left == 0 { (empty, self) } else { (self, empty) };
+        }
         let side = self.classify(split);
         let n = self.prims.len();
         let mut left = ChildPrims { prims: Vec::with_capacity(n / 2 + 1), index: vec![u32::MAX; n] };
