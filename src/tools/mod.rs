@@ -3,6 +3,7 @@
 
 pub mod camera;
 pub mod dot;
+pub mod memory;
 pub mod rays;
 pub mod raysfile;
 pub mod render;
