@@ -1,6 +1,7 @@
 //! Tools built on the tree: cameras and ray generators, the binary ray and hit files, and
 //! Graphviz pictures of trees.
 
+pub mod bench;
 pub mod camera;
 pub mod dot;
 pub mod memory;
