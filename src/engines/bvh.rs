@@ -28,6 +28,8 @@ struct Shape {
     tri: Triangle,
     /// Index in the mesh.
     index: u32,
+    /// The triangle's box, padded (see [`build`]).
+    bounds: Aabb<f32, 3>,
     /// Where the crate put this shape in its tree (it asks us to store it).
     node: usize,
 }
@@ -38,8 +40,7 @@ fn point(v: Vec3) -> Point3<f32> {
 
 impl Bounded<f32, 3> for Shape {
     fn aabb(&self) -> Aabb<f32, 3> {
-        let b = self.tri.bounds();
-        Aabb::with_bounds(point(b.min), point(b.max))
+        self.bounds
     }
 }
 
@@ -62,10 +63,17 @@ pub struct BvhEngine {
 /// Builds the engine on the current rayon pool.
 pub fn build(mesh: &Mesh, _threads: usize) -> Result<Engine> {
     let triangles: Vec<Triangle> = mesh.triangles().collect();
+    // The crate's slab test is not error-bounded: a ray through a vertex that is a box corner
+    // can miss the box by an ulp. Padding each box by a millionth of the scene's size (far
+    // above the rounding error, far below any triangle) makes the test conservative.
+    let pad = Vec3::splat(mesh.bounds().max_abs_coordinate().max(f32::MIN_POSITIVE) * 1e-6);
     // Zero-area triangles are left out, as in kdray: they can never be hit.
     let mut shapes: Vec<Shape> = (0..triangles.len() as u32)
         .filter(|&i| !triangles[i as usize].is_degenerate())
-        .map(|i| Shape { tri: triangles[i as usize], index: i, node: 0 })
+        .map(|i| {
+            let (tri, b) = (triangles[i as usize], triangles[i as usize].bounds());
+            Shape { tri, index: i, bounds: Aabb::with_bounds(point(b.min - pad), point(b.max + pad)), node: 0 }
+        })
         .collect();
     let start = Instant::now();
     let bvh = Bvh::build_par(&mut shapes);
@@ -73,9 +81,15 @@ pub fn build(mesh: &Mesh, _threads: usize) -> Result<Engine> {
     Ok(Engine { name: "bvh", build_seconds, intersector: Box::new(BvhEngine { bvh, shapes, triangles }) })
 }
 
+/// The crate's ray for `ray`, built field by field: `Ray::new` would normalize the direction,
+/// and keeping kdray's direction keeps the crate's box distances in kdray's units of `t`.
 fn bvh_ray(ray: &Ray) -> bvh::ray::Ray<f32, 3> {
     let d = ray.direction;
-    bvh::ray::Ray::new(point(ray.origin), Vector3::new(d.x, d.y, d.z))
+    bvh::ray::Ray {
+        origin: point(ray.origin),
+        direction: Vector3::new(d.x, d.y, d.z),
+        inv_direction: Vector3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z),
+    }
 }
 
 impl Intersector for BvhEngine {
@@ -85,15 +99,13 @@ impl Intersector for BvhEngine {
         }
         let prepared = PreparedRay::new(ray);
         let query = bvh_ray(ray);
-        // The crate normalizes the direction, so its distances are kdray's `t` times the length.
-        let length = ray.direction.length();
         let mut best: Option<Hit> = None;
         for shape in self.bvh.nearest_traverse_iterator(&query, &self.shapes) {
             if let Some(b) = best {
-                // Leaves come in order of entry distance: once one starts beyond the best hit,
-                // so do all the rest. The slack covers rounding in the unit conversion.
-                let entry = query.intersection_slice_for_aabb(&shape.aabb()).map_or(f32::INFINITY, |s| s.0);
-                if entry > b.t * length * (1.0 + 1e-5) {
+                // Leaves come in order of the distance at which the ray enters their (padded)
+                // boxes: once one starts beyond the best hit, so do all the rest.
+                let entry = query.intersection_slice_for_aabb(&shape.bounds).map_or(f32::INFINITY, |s| s.0);
+                if entry > b.t {
                     break;
                 }
             }

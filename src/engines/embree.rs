@@ -37,6 +37,7 @@ mod ffi {
     pub const RTC_FORMAT_FLOAT3: c_uint = 0x9003;
     pub const RTC_BUILD_QUALITY_HIGH: c_uint = 2;
     pub const RTC_SCENE_FLAG_NONE: c_uint = 0;
+    pub const RTC_SCENE_FLAG_ROBUST: c_uint = 1 << 2;
     pub const RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT: c_uint = 0;
     pub const RTC_INVALID_GEOMETRY_ID: c_uint = c_uint::MAX;
     pub const RTC_ERROR_NONE: c_uint = 0;
@@ -202,8 +203,10 @@ unsafe impl Sync for EmbreeEngine {}
 unsafe impl Send for EmbreeEngine {}
 
 impl EmbreeEngine {
-    /// Builds the scene; `threads` as in [`build`].
-    pub fn new(mesh: &Mesh, threads: usize) -> Result<(EmbreeEngine, f64)> {
+    /// Builds the scene, returning it with the seconds `rtcCommitScene` took; `threads` as in
+    /// [`build`]. `robust` sets `RTC_SCENE_FLAG_ROBUST`, which makes Embree avoid optimizations
+    /// that cost accuracy (rays through shared edges and vertices then rarely slip through).
+    pub fn new(mesh: &Mesh, threads: usize, robust: bool) -> Result<(EmbreeEngine, f64)> {
         let device = Device::new(threads)?;
         let dev = device.raw.as_ptr();
         // SAFETY: every handle is checked before use; buffers are sized by Embree for the
@@ -222,7 +225,10 @@ impl EmbreeEngine {
                 ffi::rtcReleaseGeometry(geometry);
                 bail!("rtcNewScene failed");
             };
-            ffi::rtcSetSceneFlags(scene.as_ptr(), ffi::RTC_SCENE_FLAG_NONE);
+            ffi::rtcSetSceneFlags(
+                scene.as_ptr(),
+                if robust { ffi::RTC_SCENE_FLAG_ROBUST } else { ffi::RTC_SCENE_FLAG_NONE },
+            );
             ffi::rtcSetSceneBuildQuality(scene.as_ptr(), ffi::RTC_BUILD_QUALITY_HIGH);
             ffi::rtcAttachGeometry(scene.as_ptr(), geometry);
             // The scene keeps its own reference to the geometry.
@@ -370,11 +376,17 @@ impl Intersector for EmbreeEngine {
     }
 }
 
-/// Builds the Embree engine with `threads` build threads (Embree's own TBB pool; queries run
-/// on the caller's rayon threads).
+/// Builds the Embree engine with Embree's default scene flags, `threads` build threads (its
+/// own TBB pool; queries run on the caller's rayon threads).
 pub fn build(mesh: &Mesh, threads: usize) -> Result<Engine> {
-    let (engine, build_seconds) = EmbreeEngine::new(mesh, threads)?;
+    let (engine, build_seconds) = EmbreeEngine::new(mesh, threads, false)?;
     Ok(Engine { name: "embree", build_seconds, intersector: Box::new(engine) })
+}
+
+/// [`build`] with `RTC_SCENE_FLAG_ROBUST`.
+pub fn build_robust(mesh: &Mesh, threads: usize) -> Result<Engine> {
+    let (engine, build_seconds) = EmbreeEngine::new(mesh, threads, true)?;
+    Ok(Engine { name: "embree-robust", build_seconds, intersector: Box::new(engine) })
 }
 
 #[cfg(test)]
@@ -382,20 +394,29 @@ mod tests {
     use super::*;
     use crate::engines::testing::{check_against_brute, test_mesh};
 
+    // Embree's triangle test is not kdray's: on rays aimed exactly at vertices and edge
+    // midpoints it may pick the neighbour, miss at a boundary edge, or (without the robust
+    // flag) slip through a crack to a triangle behind. Rays from the generators must agree.
+
     #[test]
     fn agrees_with_brute_force() {
         let mesh = test_mesh();
-        let engine = build(&mesh, 1).unwrap();
-        // Embree's own triangle test may differ from kdray's exactly at edges; a handful of
-        // such rays out of 4500 is acceptable, more means a real bug.
-        let bad = check_against_brute(engine.intersector.as_ref(), &mesh, 5);
-        eprintln!("embree: {bad} disagreements with brute force");
+        let bad = check_against_brute(build(&mesh, 1).unwrap().intersector.as_ref(), &mesh, 150);
+        eprintln!("embree: {bad} of 1500 rays aimed at vertices and edges disagree with brute force");
+    }
+
+    #[test]
+    fn robust_agrees_with_brute_force() {
+        let mesh = test_mesh();
+        let bad = check_against_brute(build_robust(&mesh, 1).unwrap().intersector.as_ref(), &mesh, 40);
+        eprintln!("embree-robust: {bad} of 1500 rays aimed at vertices and edges disagree with brute force");
     }
 
     #[test]
     fn reports_build_memory() {
-        let (engine, seconds) = EmbreeEngine::new(&test_mesh(), 1).unwrap();
+        let (engine, seconds) = EmbreeEngine::new(&test_mesh(), 1, false).unwrap();
         assert!(seconds >= 0.0);
         assert!(engine.build_peak_bytes() > 0, "the memory monitor should see the BVH being allocated");
+        assert!(engine.structure_bytes() > 0 && engine.structure_bytes() <= engine.build_peak_bytes());
     }
 }

@@ -6,7 +6,7 @@
 //!
 //! | feature  | engines                 | what it is                                          |
 //! |----------|-------------------------|-----------------------------------------------------|
-//! | `embree` | `embree`                | Embree 3 (system `libembree3`), high-quality BVH     |
+//! | `embree` | `embree`, `embree-robust` | Embree 3 (system `libembree3`), high-quality BVH, default and `RTC_SCENE_FLAG_ROBUST` |
 //! | `obvhs`  | `obvhs-cwbvh`, `obvhs-bvh2` | the `obvhs` crate: compressed wide BVH8 and BVH2 |
 //! | `bvh`    | `bvh`                   | the `bvh` crate: binary SAH BVH                      |
 //!
@@ -43,19 +43,18 @@ pub type BuildFn = fn(mesh: &Mesh, threads: usize) -> Result<Engine>;
 
 /// Every competitor compiled in, by name, in the order the benchmark runs them.
 /// Adding an engine is one line here.
-pub fn competitors() -> Vec<(&'static str, BuildFn)> {
-    #[allow(unused_mut)] // empty when no feature is on
-    let mut list: Vec<(&'static str, BuildFn)> = Vec::new();
+pub const COMPETITORS: &[(&str, BuildFn)] = &[
     #[cfg(feature = "embree")]
-    list.push(("embree", embree::build));
+    ("embree", embree::build),
+    #[cfg(feature = "embree")]
+    ("embree-robust", embree::build_robust),
     #[cfg(feature = "obvhs")]
-    list.push(("obvhs-cwbvh", obvhs::build_cwbvh));
+    ("obvhs-cwbvh", obvhs::build_cwbvh),
     #[cfg(feature = "obvhs")]
-    list.push(("obvhs-bvh2", obvhs::build_bvh2));
+    ("obvhs-bvh2", obvhs::build_bvh2),
     #[cfg(feature = "bvh")]
-    list.push(("bvh", bvh::build));
-    list
-}
+    ("bvh", bvh::build),
+];
 
 /// One candidate of a closest-hit search: tests `tri` (mesh index `index`) in `[tmin, tmax]`
 /// and keeps it in `best` when it wins by [`Hit::beats`]. Returns the hit's `t` when `best`
@@ -114,7 +113,7 @@ pub(crate) mod testing {
         }
         // A free-standing quad in front, so that some rays hit two separate surfaces.
         let base = positions.len() as u32;
-        let quad = [Triangle::new(Vec3::new(-2.0, -2.0, 1.6), Vec3::new(0.0, -2.0, 1.6), Vec3::new(0.0, 0.0, 1.6))];
+        let quad = [Triangle::new(Vec3::new(-0.9, -0.9, 1.3), Vec3::new(0.2, -0.9, 1.3), Vec3::new(0.2, 0.2, 1.3))];
         for t in quad {
             positions.extend([t.a, t.b, t.c]);
         }
@@ -122,23 +121,43 @@ pub(crate) mod testing {
         Mesh::new(positions, indices).unwrap()
     }
 
-    /// Camera, random and diffuse rays over `mesh`.
+    /// Camera, random and diffuse rays over `mesh`, plus rays aimed exactly at vertices and
+    /// edge midpoints, where triangle tests of different engines are most likely to differ.
     pub fn test_rays(mesh: &Mesh) -> Vec<Ray> {
+        use rand::{Rng, SeedableRng};
         let oracle = BruteForce::new(mesh);
         let mut rays = Vec::new();
         for kind in [RayKind::Camera, RayKind::Random, RayKind::Diffuse] {
             rays.extend(generate(kind, &oracle, &mesh.bounds(), 1500, 11).unwrap());
         }
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let (center, extent) = (mesh.bounds().center(), mesh.bounds().extent());
+        for _ in 0..1500 {
+            let tri = mesh.triangle(rng.gen_range(0..mesh.triangle_count()));
+            let target = match rng.gen_range(0..3) {
+                0 => tri.a,
+                1 => (tri.a + tri.b) * 0.5,
+                _ => (tri.a + tri.b + tri.c) / 3.0,
+            };
+            let u = Vec3::new(rng.r#gen(), rng.r#gen(), rng.r#gen()) * 2.0 - Vec3::ONE;
+            let origin = center + u * extent * 1.5;
+            rays.push(Ray::new(origin, target - origin));
+        }
         rays
     }
 
-    /// Counts rays where `engine` disagrees with brute force; panics on a disagreement unless
-    /// `allowed` says how many foreign-triangle-test differences are acceptable.
+    /// Rays from the generators at the start of [`test_rays`]; the rest are aimed at vertices
+    /// and edges.
+    const GENERATED: usize = 4500;
+
+    /// Checks `engine` against brute force and returns how many rays aimed at vertices and
+    /// edges disagree; panics if any generated ray disagrees or more than `allowed_on_edges`
+    /// aimed ones do. Engines using kdray's triangle test get `allowed_on_edges = 0`.
     ///
     /// Closest hit agrees when both miss, or both hit the same triangle, or both hit at
     /// `|t - t_ref| <= 1e-4 t_ref` (another triangle at the same place: a shared edge).
     /// Any-hit agrees when it equals "the closest hit exists".
-    pub fn check_against_brute(engine: &dyn Intersector, mesh: &Mesh, allowed: usize) -> usize {
+    pub fn check_against_brute(engine: &dyn Intersector, mesh: &Mesh, allowed_on_edges: usize) -> usize {
         let oracle = BruteForce::new(mesh);
         let rays = test_rays(mesh);
         let want = oracle.intersect_all(&rays);
@@ -155,14 +174,51 @@ pub(crate) mod testing {
                 bad.push((i, *w, *g, occluded[i]));
             }
         }
+        let generated: Vec<_> = bad.iter().filter(|b| b.0 < GENERATED).collect();
         assert!(
-            bad.len() <= allowed,
-            "{} of {} rays disagree with brute force, first: {:?}",
-            bad.len(),
-            rays.len(),
+            generated.is_empty(),
+            "{} generated rays disagree with brute force: {:?}",
+            generated.len(),
+            &generated[..generated.len().min(5)]
+        );
+        let on_edges = bad.len();
+        assert!(
+            on_edges <= allowed_on_edges,
+            "{on_edges} rays aimed at vertices and edges disagree with brute force, first: {:?}",
             &bad[..bad.len().min(5)]
         );
-        assert!(want.iter().filter(|h| h.is_some()).count() > rays.len() / 4, "test rays should mostly hit");
-        bad.len()
+        let hits = want.iter().filter(|h| h.is_some()).count();
+        assert!(hits > rays.len() / 3, "only {hits} of {} test rays hit: the check would be weak", rays.len());
+        on_edges
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testing::{check_against_brute, test_mesh};
+    use crate::kdtree::{BuildConfig, KdTree};
+
+    /// The check every engine faces, on kdray itself: same test, so no disagreement at all,
+    /// not even on the rays aimed at vertices and edges.
+    #[test]
+    fn kdray_passes_the_engine_check() {
+        let mesh = test_mesh();
+        assert_eq!(check_against_brute(&KdTree::build(&mesh, &BuildConfig::default()), &mesh, 0), 0);
+    }
+
+    #[test]
+    fn competitors_build_under_their_listed_names() {
+        for (name, build) in super::COMPETITORS {
+            assert_eq!(build(&test_mesh(), 1).unwrap().name, *name);
+        }
+    }
+
+    #[test]
+    fn competitors_have_distinct_names() {
+        let mut names: Vec<&str> = super::COMPETITORS.iter().map(|c| c.0).collect();
+        let all = names.len();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), all);
     }
 }
