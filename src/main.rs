@@ -8,7 +8,9 @@ use kdray::geometry::{Aabb, Ray, Vec3};
 use kdray::kdtree::{BuildConfig, KdTree, Strategy};
 use kdray::mesh::Mesh;
 use kdray::query::Intersector;
+use kdray::tools::bench::{self, BenchOptions, BuildOptions};
 use kdray::tools::camera::Camera;
+use kdray::tools::memory::CountingAllocator;
 use kdray::tools::render::{Heatmap, Shade, View};
 use kdray::tools::{dot, rays, raysfile, render};
 use serde_json::json;
@@ -16,6 +18,11 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
+
+/// Counts heap bytes so that `bench-build` can report peak build memory. The cost, two relaxed
+/// atomic additions per allocation, is noise for every command.
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator::new();
 
 #[derive(Parser)]
 #[command(name = "kdray", version, about = "Build kd-trees over triangle meshes and trace rays through them")]
@@ -40,6 +47,10 @@ enum Command {
     Dot(DotArgs),
     /// Render the mesh, or a heatmap of the traversal cost, as PNG.
     Render(RenderArgs),
+    /// Ray throughput of kdray against brute force and the competitor engines compiled in.
+    Bench(BenchArgs),
+    /// Build time, tree shape and memory per strategy (and Embree's build, if compiled in).
+    BenchBuild(BenchBuildArgs),
 }
 
 /// The build flags every command that takes a mesh accepts.
@@ -222,6 +233,58 @@ struct RenderArgs {
     build: BuildArgs,
 }
 
+#[derive(Args)]
+struct BenchArgs {
+    /// Meshes to benchmark, one after the other.
+    #[arg(required = true)]
+    meshes: Vec<PathBuf>,
+    /// Ray kinds, comma-separated: camera, diffuse, random.
+    #[arg(long, value_delimiter = ',', value_parser = parse_kind, default_value = "camera,diffuse,random")]
+    kinds: Vec<rays::RayKind>,
+    /// Rays per kind.
+    #[arg(long, default_value_t = 1_000_000)]
+    count: usize,
+    /// Seed of the ray generators.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Rays from a file (the `trace` format) instead of generated ones.
+    #[arg(long, conflicts_with_all = ["kinds", "count", "seed"])]
+    rays: Option<PathBuf>,
+    /// Rays answered by brute force (spread over the batch; the time is extrapolated).
+    #[arg(long, default_value_t = 2000)]
+    brute_sample: usize,
+    /// One JSON object per line per (mesh, kind, engine) instead of tables.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    build: BuildArgs,
+}
+
+#[derive(Args)]
+struct BenchBuildArgs {
+    /// Meshes to build trees over.
+    #[arg(required_unless_present = "growth")]
+    meshes: Vec<PathBuf>,
+    /// Strategies (repeatable or comma-separated; default: sah, endpoints and uniform).
+    #[arg(long = "strategy", value_delimiter = ',', value_parser = parse_strategy)]
+    strategies: Vec<Strategy>,
+    /// Builds per mesh and strategy; the fastest is reported.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    repeat: u32,
+    /// Also build the dragon at its four resolutions and print the growth table.
+    #[arg(long)]
+    growth: bool,
+    /// Folder with the dragon meshes for --growth.
+    #[arg(long, default_value = "../shared/models")]
+    models: PathBuf,
+    /// One JSON object per line instead of tables.
+    #[arg(long)]
+    json: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
     let v: Vec<f32> =
         s.split(',').map(|p| p.trim().parse::<f32>()).collect::<Result<_, _>>().map_err(|e| format!("'{s}': {e}"))?;
@@ -276,6 +339,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Rays(a) => a.build.threads,
         Command::Dot(a) => a.build.threads,
         Command::Render(a) => a.build.threads,
+        Command::Bench(a) => a.build.threads,
+        Command::BenchBuild(a) => a.threads,
     };
     if let Some(t) = threads {
         if t == 0 {
@@ -291,6 +356,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Rays(a) => make_rays(a),
         Command::Dot(a) => draw_tree(a),
         Command::Render(a) => render_image(a),
+        Command::Bench(a) => run_bench(a),
+        Command::BenchBuild(a) => run_bench_build(a),
     }
 }
 
@@ -557,6 +624,69 @@ fn demo(a: DemoArgs) -> Result<()> {
     match write_tree_picture(&tree, &svg_path, "svg", Some(5)) {
         Ok(()) => println!("wrote {}", svg_path.display()),
         Err(e) => println!("note: {e:#}"),
+    }
+    Ok(())
+}
+
+fn run_bench(a: BenchArgs) -> Result<()> {
+    if a.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let options = BenchOptions {
+        meshes: a.meshes,
+        kinds: a.kinds,
+        count: a.count,
+        seed: a.seed,
+        rays_file: a.rays,
+        threads: a.build.threads.unwrap_or(0),
+        brute_sample: a.brute_sample,
+        build: a.build.config()?,
+    };
+    let json = a.json;
+    bench::run_bench(&options, |rows| {
+        if json {
+            rows.iter().for_each(|r| println!("{}", serde_json::to_string(r).expect("rows serialize")));
+        } else {
+            println!("{}", bench::format_bench_table(rows));
+        }
+    })?;
+    Ok(())
+}
+
+fn run_bench_build(a: BenchBuildArgs) -> Result<()> {
+    let mut options = BuildOptions {
+        meshes: a.meshes,
+        repeat: a.repeat as usize,
+        threads: a.threads.unwrap_or(0),
+        ..BuildOptions::default()
+    };
+    if !a.strategies.is_empty() {
+        options.strategies = a.strategies;
+    }
+    let print = |table: &str, row: serde_json::Value| {
+        let mut row = row;
+        row["table"] = json!(table);
+        println!("{row}");
+    };
+    if !options.meshes.is_empty() {
+        let rows = bench::run_build_bench(&options, Some(&ALLOCATOR), |r| {
+            if a.json {
+                print("build", serde_json::to_value(r).expect("rows serialize"));
+            }
+        })?;
+        if !a.json {
+            println!("{}", bench::format_build_table(&rows));
+        }
+    }
+    if a.growth {
+        let growth = BuildOptions { meshes: bench::growth_meshes(&a.models), ..options };
+        let rows = bench::run_build_bench(&growth, Some(&ALLOCATOR), |_| {})?;
+        let table = bench::growth_table(&rows);
+        if a.json {
+            table.iter().for_each(|r| print("growth", serde_json::to_value(r).expect("rows serialize")));
+        } else {
+            println!("growth (dragon at four resolutions):\n{}", bench::format_growth_table(&table));
+        }
     }
     Ok(())
 }

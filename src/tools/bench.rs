@@ -306,15 +306,15 @@ impl RowContext<'_> {
 }
 
 /// Runs `kdray bench`: for every mesh and batch of rays, kdray's paths, brute force on a
-/// sample, and every competitor compiled in. Rows come back in run order; `on_row` sees each
-/// one as soon as it is measured (for progress output).
-pub fn run_bench(options: &BenchOptions, mut on_row: impl FnMut(&EngineRun) + Send) -> Result<Vec<EngineRun>> {
+/// sample, and every competitor compiled in. Rows come back in run order; `on_batch` sees the
+/// rows of each (mesh, batch) as soon as they are complete (for streaming output).
+pub fn run_bench(options: &BenchOptions, mut on_batch: impl FnMut(&[EngineRun]) + Send) -> Result<Vec<EngineRun>> {
     let (pool, threads) = pool(options.threads)?;
     let mut rows = Vec::new();
     for path in &options.meshes {
         let mesh = Mesh::load(path)?;
         let label = file_label(path);
-        pool.install(|| bench_mesh(options, &mesh, &label, threads, &mut rows, &mut on_row))?;
+        pool.install(|| bench_mesh(options, &mesh, &label, threads, &mut rows, &mut on_batch))?;
     }
     Ok(rows)
 }
@@ -325,54 +325,44 @@ fn bench_mesh(
     label: &str,
     threads: usize,
     rows: &mut Vec<EngineRun>,
-    on_row: &mut impl FnMut(&EngineRun),
+    on_batch: &mut impl FnMut(&[EngineRun]),
 ) -> Result<()> {
     let tree = KdTree::build(mesh, &options.build);
     let brute = BruteForce::new(mesh);
+    // Every engine is built once per mesh, before any ray is timed.
     let competitors: Vec<Engine> =
-        engines::competitors().into_iter().map(|(_, build)| build(mesh, threads)).collect::<Result<_>>()?;
+        engines::COMPETITORS.iter().map(|(_, build)| build(mesh, threads)).collect::<Result<_>>()?;
     for batch in batches(options, &tree, mesh)? {
         let cx = RowContext { mesh: label, triangles: mesh.triangle_count(), batch: &batch, threads };
         let first = rows.len();
-        let reference = run_kdray(&cx, &tree, rows, on_row);
-        let sample = run_brute(&cx, &brute, &reference, options.brute_sample);
-        on_row(&sample);
-        rows.push(sample);
+        let reference = run_kdray(&cx, &tree, rows);
+        rows.push(run_brute(&cx, &brute, &reference, options.brute_sample));
         for engine in &competitors {
             for query in [Query::Closest, Query::AnyHit] {
-                let row = run_engine(&cx, engine, query, &reference);
-                on_row(&row);
-                rows.push(row);
+                rows.push(run_engine(&cx, engine, query, &reference));
             }
         }
         fill_ratios(&mut rows[first..]);
+        on_batch(&rows[first..]);
     }
     Ok(())
 }
 
 /// Runs kdray's paths, pushes their rows and returns the reference closest hits.
-fn run_kdray(
-    cx: &RowContext,
-    tree: &KdTree,
-    rows: &mut Vec<EngineRun>,
-    on_row: &mut impl FnMut(&EngineRun),
-) -> Vec<Option<Hit>> {
+fn run_kdray(cx: &RowContext, tree: &KdTree, rows: &mut Vec<EngineRun>) -> Vec<Option<Hit>> {
     let rays = &cx.batch.rays;
     let mut reference: Vec<Option<Hit>> = Vec::new();
     for (i, path) in kdray_paths().into_iter().enumerate() {
         let (answers, seconds) = timed(rays, |r| (path.run)(tree, r));
-        if i == 0 {
+        let check = if i == 0 {
             let Answers::Closest(hits) = answers else { unreachable!("the first kdray path is the closest-hit one") };
             reference = hits;
-            let row = cx.row(path.name.into(), path.query, Some(tree.build_seconds()), seconds, (0, 0, vec![]), None);
-            on_row(&row);
-            rows.push(row);
-            continue;
-        }
-        let (n, examples) = compare(&reference, &answers, None, Tolerance::Exact);
-        let row = cx.row(path.name.into(), path.query, Some(tree.build_seconds()), seconds, (rays.len(), n, examples), None);
-        on_row(&row);
-        rows.push(row);
+            (0, 0, vec![])
+        } else {
+            let (n, examples) = compare(&reference, &answers, None, Tolerance::Exact);
+            (rays.len(), n, examples)
+        };
+        rows.push(cx.row(path.name.into(), path.query, Some(tree.build_seconds()), seconds, check, None));
     }
     reference
 }
@@ -437,16 +427,9 @@ pub fn format_bench_table(rows: &[EngineRun]) -> String {
     );
     for r in rows {
         let build = r.build_s.map_or("-".into(), |s| format!("{s:.3}"));
-        let check = if r.compared == 0 {
-            "(reference)".to_string()
-        } else {
-            format!("{} / {}", r.disagreements, r.compared)
-        };
-        let _ = writeln!(
-            out,
-            "{:<44} {:>9} {:>10.3} {:>13.2}  {check}",
-            r.engine, build, r.mrays_per_s, r.kdray_ratio
-        );
+        let check =
+            if r.compared == 0 { "(reference)".to_string() } else { format!("{} / {}", r.disagreements, r.compared) };
+        let _ = writeln!(out, "{:<44} {:>9} {:>10.3} {:>13.2}  {check}", r.engine, build, r.mrays_per_s, r.kdray_ratio);
         for d in &r.examples {
             let _ = writeln!(out, "    ray {}: kdray {}, {} {}", d.ray, d.kdray, r.engine, d.engine);
         }
@@ -612,7 +595,7 @@ fn embree_build_row(mesh: &Mesh, label: &str, repeat: usize, threads: usize) -> 
     let build = || -> Result<BuildRow> {
         let mut best: Option<(EmbreeEngine, f64)> = None;
         for _ in 0..repeat.max(1) {
-            let (engine, seconds) = EmbreeEngine::new(mesh, threads)?;
+            let (engine, seconds) = EmbreeEngine::new(mesh, threads, false)?;
             if best.as_ref().is_none_or(|b| seconds < b.1) {
                 best = Some((engine, seconds));
             }
