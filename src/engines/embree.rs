@@ -12,7 +12,7 @@
 //! that Embree's `primID` is the mesh index); Embree can never report a hit on them.
 
 use super::Engine;
-use crate::geometry::{Hit, Ray, Triangle};
+use crate::geometry::{Hit, Ray, Triangle, Vec3};
 use crate::mesh::Mesh;
 use crate::query::Intersector;
 use anyhow::{Result, bail};
@@ -192,8 +192,9 @@ pub struct EmbreeEngine {
     build_peak_bytes: usize,
     /// Bytes Embree still held for the scene after the commit (the BVH), ditto.
     structure_bytes: usize,
-    // Declared last: dropped after the scene.
-    device: Device,
+    /// Kept alive for the scene (and its memory monitor's counter); declared last so that it
+    /// is dropped after the scene.
+    _device: Device,
 }
 
 // SAFETY: Embree scenes are immutable after commit and its query functions may be called
@@ -208,43 +209,21 @@ impl EmbreeEngine {
     /// that cost accuracy (rays through shared edges and vertices then rarely slip through).
     pub fn new(mesh: &Mesh, threads: usize, robust: bool) -> Result<(EmbreeEngine, f64)> {
         let device = Device::new(threads)?;
-        let dev = device.raw.as_ptr();
-        // SAFETY: every handle is checked before use; buffers are sized by Embree for the
-        // counts we give and filled within those bounds.
-        unsafe {
-            let geometry = ffi::rtcNewGeometry(dev, ffi::RTC_GEOMETRY_TYPE_TRIANGLE);
-            if geometry.is_null() {
-                device.check("rtcNewGeometry")?;
-                bail!("rtcNewGeometry returned null");
-            }
-            fill_buffers(geometry, mesh);
-            ffi::rtcSetGeometryBuildQuality(geometry, ffi::RTC_BUILD_QUALITY_HIGH);
-            ffi::rtcCommitGeometry(geometry);
-            let scene = ffi::rtcNewScene(dev);
-            let Some(scene) = NonNull::new(scene) else {
-                ffi::rtcReleaseGeometry(geometry);
-                bail!("rtcNewScene failed");
-            };
-            ffi::rtcSetSceneFlags(
-                scene.as_ptr(),
-                if robust { ffi::RTC_SCENE_FLAG_ROBUST } else { ffi::RTC_SCENE_FLAG_NONE },
-            );
-            ffi::rtcSetSceneBuildQuality(scene.as_ptr(), ffi::RTC_BUILD_QUALITY_HIGH);
-            ffi::rtcAttachGeometry(scene.as_ptr(), geometry);
-            // The scene keeps its own reference to the geometry.
-            ffi::rtcReleaseGeometry(geometry);
-            let before = device.memory.current.load(Ordering::Relaxed);
-            device.memory.peak.store(before, Ordering::Relaxed);
-            let start = Instant::now();
-            ffi::rtcCommitScene(scene.as_ptr());
-            let seconds = start.elapsed().as_secs_f64();
-            let build_peak_bytes = (device.memory.peak.load(Ordering::Relaxed) - before).max(0) as usize;
-            let structure_bytes = (device.memory.current.load(Ordering::Relaxed) - before).max(0) as usize;
-            let triangles = mesh.triangles().collect();
-            let engine = EmbreeEngine { scene, triangles, build_peak_bytes, structure_bytes, device };
-            engine.device.check("rtcCommitScene")?;
-            Ok((engine, seconds))
-        }
+        // The first commit in a process also starts Embree's worker threads; pay for that on
+        // a one-triangle scene so that the timed commit measures the build alone.
+        let tiny = Mesh::new(vec![Vec3::ZERO, Vec3::X, Vec3::Y], vec![[0, 1, 2]]).expect("valid mesh");
+        let warm_up = Committed::new(&device, &tiny, robust)?;
+        // SAFETY: the warm-up scene is valid and released once.
+        unsafe { ffi::rtcReleaseScene(warm_up.scene.as_ptr()) };
+        let c = Committed::new(&device, mesh, robust)?;
+        let engine = EmbreeEngine {
+            scene: c.scene,
+            triangles: mesh.triangles().collect(),
+            build_peak_bytes: c.peak_bytes,
+            structure_bytes: c.structure_bytes,
+            _device: device,
+        };
+        Ok((engine, c.seconds))
     }
 
     /// Peak bytes Embree reported (through `rtcSetDeviceMemoryMonitorFunction`) while it
@@ -266,6 +245,62 @@ impl EmbreeEngine {
             flags: ffi::RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT,
             filter: std::ptr::null(),
             inst_id: [ffi::RTC_INVALID_GEOMETRY_ID],
+        }
+    }
+}
+
+/// A committed scene and what its commit cost.
+struct Committed {
+    scene: NonNull<c_void>,
+    seconds: f64,
+    peak_bytes: usize,
+    structure_bytes: usize,
+}
+
+impl Committed {
+    /// Builds a scene over `mesh` on `device`, timing `rtcCommitScene` and reading its memory
+    /// from the device's monitor. The caller owns (and releases) the scene.
+    fn new(device: &Device, mesh: &Mesh, robust: bool) -> Result<Committed> {
+        let dev = device.raw.as_ptr();
+        // SAFETY: every handle is checked before use; buffers are sized by Embree for the
+        // counts we give and filled within those bounds.
+        unsafe {
+            let geometry = ffi::rtcNewGeometry(dev, ffi::RTC_GEOMETRY_TYPE_TRIANGLE);
+            if geometry.is_null() {
+                device.check("rtcNewGeometry")?;
+                bail!("rtcNewGeometry returned null");
+            }
+            fill_buffers(geometry, mesh);
+            ffi::rtcSetGeometryBuildQuality(geometry, ffi::RTC_BUILD_QUALITY_HIGH);
+            ffi::rtcCommitGeometry(geometry);
+            let Some(scene) = NonNull::new(ffi::rtcNewScene(dev)) else {
+                ffi::rtcReleaseGeometry(geometry);
+                bail!("rtcNewScene failed");
+            };
+            let flags = if robust { ffi::RTC_SCENE_FLAG_ROBUST } else { ffi::RTC_SCENE_FLAG_NONE };
+            ffi::rtcSetSceneFlags(scene.as_ptr(), flags);
+            ffi::rtcSetSceneBuildQuality(scene.as_ptr(), ffi::RTC_BUILD_QUALITY_HIGH);
+            ffi::rtcAttachGeometry(scene.as_ptr(), geometry);
+            // The scene keeps its own reference to the geometry.
+            ffi::rtcReleaseGeometry(geometry);
+            let memory = &device.memory;
+            let before = memory.current.load(Ordering::Relaxed);
+            memory.peak.store(before, Ordering::Relaxed);
+            let start = Instant::now();
+            ffi::rtcCommitScene(scene.as_ptr());
+            let seconds = start.elapsed().as_secs_f64();
+            let above = |v: isize| (v - before).max(0) as usize;
+            let committed = Committed {
+                scene,
+                seconds,
+                peak_bytes: above(memory.peak.load(Ordering::Relaxed)),
+                structure_bytes: above(memory.current.load(Ordering::Relaxed)),
+            };
+            if let Err(e) = device.check("rtcCommitScene") {
+                ffi::rtcReleaseScene(scene.as_ptr());
+                return Err(e);
+            }
+            Ok(committed)
         }
     }
 }

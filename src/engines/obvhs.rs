@@ -4,6 +4,12 @@
 //!
 //! obvhs calls back for every candidate primitive; the callback runs kdray's watertight test,
 //! so any disagreement with kdray points at the traversal, not at the triangle test.
+//!
+//! Known difference, from obvhs 0.4's CWBVH node test (`cwbvh/node.rs`): it clamps the entry
+//! distance of child boxes to an absolute `EPSILON = 1e-4` instead of the ray's `tmin`, so a
+//! box the ray leaves before `t = 1e-4` is skipped, and hits that close to the origin can be
+//! lost (diffuse bounces in a small mesh like the bunny, ~0.15 units across). The benchmark
+//! reports these as disagreements; BVH2 has no such clamp.
 
 use super::{Engine, test_candidate};
 use crate::geometry::{Hit, PreparedRay, Ray, Triangle};

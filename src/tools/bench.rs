@@ -274,7 +274,6 @@ struct RowContext<'a> {
 }
 
 impl RowContext<'_> {
-    #[allow(clippy::too_many_arguments)]
     fn row(
         &self,
         engine: String,
@@ -553,24 +552,22 @@ fn kdray_build_row(
     threads: usize,
     memory: Option<&CountingAllocator>,
 ) -> BuildRow {
-    let mut best: Option<(KdTree, Option<usize>)> = None;
-    for _ in 0..repeat.max(1) {
-        let (tree, peak) = match memory {
-            Some(m) => {
-                let (t, p) = m.measure(|| KdTree::build(mesh, config));
-                (t, Some(p))
-            }
-            None => (KdTree::build(mesh, config), None),
-        };
-        // Keep the fastest build, but the largest peak: memory does not get luckier.
-        let peak = peak.max(best.as_ref().and_then(|b| b.1));
-        if best.as_ref().is_none_or(|(b, _)| tree.build_seconds() < b.build_seconds()) {
-            best = Some((tree, peak));
-        } else if let Some(b) = best.as_mut() {
-            b.1 = peak;
+    let measured_build = || match memory {
+        Some(m) => {
+            let (tree, peak) = m.measure(|| KdTree::build(mesh, config));
+            (tree, Some(peak))
+        }
+        None => (KdTree::build(mesh, config), None),
+    };
+    // Keep the fastest build, but the largest peak: memory does not get luckier.
+    let (mut tree, mut peak) = measured_build();
+    for _ in 1..repeat {
+        let (again, again_peak) = measured_build();
+        peak = peak.max(again_peak);
+        if again.build_seconds() < tree.build_seconds() {
+            tree = again;
         }
     }
-    let (tree, peak) = best.expect("at least one build");
     let stats = tree.stats();
     let n = mesh.triangle_count();
     BuildRow {
