@@ -1,8 +1,10 @@
 //! Tools built on the tree: cameras and ray generators, the binary ray and hit files, and
 //! Graphviz pictures of trees.
 
+pub mod bench;
 pub mod camera;
 pub mod dot;
+pub mod memory;
 pub mod rays;
 pub mod raysfile;
 pub mod render;
