@@ -626,7 +626,7 @@ fn demo(a: DemoArgs) -> Result<()> {
     let (heat, scale) = render::heatmap(&tree, &view, Heatmap::Nodes, &|| {});
     let heat_path = a.out.join("bunny-heatmap-nodes.png");
     heat.write_png(&heat_path)?;
-    println!("wrote {} ({}: {})", heat_path.display(), Heatmap::Nodes.caption(), scale_line(&scale));
+    println!("wrote {}: {}, {}", heat_path.display(), Heatmap::Nodes.caption(), scale_line(&scale));
 
     let dot_path = a.out.join("bunny-tree.dot");
     write_tree_picture(&tree, &dot_path, "dot", Some(5))?;
