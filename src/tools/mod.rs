@@ -1,5 +1,5 @@
-//! Tools built on the tree: cameras and ray generators, the binary ray and hit files, and
-//! Graphviz pictures of trees.
+//! Tools built on the tree: cameras and ray generators, the binary ray and hit files, renders
+//! and traversal-cost heatmaps, and Graphviz pictures of trees.
 
 pub mod bench;
 pub mod camera;
