@@ -231,8 +231,8 @@ impl PreparedRay {
         let bz = self.sz * b[kz];
         let cz = self.sz * c[kz];
         let t = (u * az + v * bz + w * cz) / det;
-        // Written so that a NaN t fails the test.
-        if !(t >= tmin && t <= tmax) {
+        // Written so that a NaN t fails the test; a t that overflowed is no hit either.
+        if !(t >= tmin && t <= tmax && t.abs() < f32::INFINITY) {
             return None;
         }
         let inv = 1.0 / det;
