@@ -94,19 +94,7 @@ fn empty_mesh_and_single_triangle() {
 #[test]
 fn structure_holds_on_a_random_soup() {
     // A deterministic soup big enough for deep trees.
-    let mut state = 12345u64;
-    let mut next = || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((state >> 40) as f32) / (1u64 << 24) as f32
-    };
-    let tris: Vec<Triangle> = (0..3000)
-        .map(|_| {
-            let c = Vec3::new(next(), next(), next()) * 10.0;
-            let s = next() * 0.5;
-            Triangle::new(c, c + Vec3::new(s, next() * s, 0.0), c + Vec3::new(0.0, s, next() * s))
-        })
-        .collect();
-    let mesh = Mesh::from_triangles(&tris).unwrap();
+    let mesh = soup(3000, 12345);
     for strategy in [Strategy::Sah, Strategy::Endpoints, Strategy::Uniform { samples: 16 }] {
         for allow_empty_leaves in [true, false] {
             for max_depth in [None, Some(0), Some(3), Some(12)] {
