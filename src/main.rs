@@ -140,7 +140,7 @@ struct TraceArgs {
     /// Hits file to write: 8 bytes per ray, u32 triangle (0xFFFFFFFF = miss) and f32 t.
     #[arg(long)]
     out: PathBuf,
-    /// Any-hit (shadow) queries instead of closest hit; t is 0 for a hit.
+    /// Any-hit (shadow) queries: each hit is the first one found, not necessarily the closest.
     #[arg(long)]
     any_hit: bool,
     /// Write one JSON line per ray with its triangle tests and visited nodes.
@@ -453,15 +453,7 @@ fn trace(a: TraceArgs) -> Result<()> {
     let mut hits = Vec::new();
     for _ in 0..a.repeat {
         let start = Instant::now();
-        hits = if a.any_hit {
-            let occluded = engine.occluded_all(&rays);
-            occluded
-                .iter()
-                .map(|&o| o.then_some(kdray::geometry::Hit { triangle: 0, t: 0.0, u: 0.0, v: 0.0 }))
-                .collect()
-        } else {
-            engine.intersect_all(&rays)
-        };
+        hits = if a.any_hit { engine.first_hit_all(&rays) } else { engine.intersect_all(&rays) };
         best = best.min(start.elapsed().as_secs_f64());
     }
     raysfile::write_hits(&a.out, &hits)?;

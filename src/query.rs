@@ -30,6 +30,23 @@ pub trait Intersector: Sync {
     /// Whether anything is hit in the ray's range.
     fn any_hit(&self, ray: &Ray) -> bool;
 
+    /// Some hit in the ray's range, not necessarily the closest: the hit an any-hit query
+    /// stops at. By default the closest hit.
+    fn first_hit(&self, ray: &Ray) -> Option<Hit> {
+        self.closest_hit(ray)
+    }
+
+    /// [`Intersector::first_hit`] for every ray, in parallel on the current rayon pool.
+    fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
+        let mut out = vec![None; rays.len()];
+        out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(hits, rays)| {
+            for (h, r) in hits.iter_mut().zip(rays) {
+                *h = self.first_hit(r);
+            }
+        });
+        out
+    }
+
     /// The corners of triangle `index` of the mesh, if there is one.
     fn triangle(&self, index: u32) -> Option<Triangle>;
 
@@ -62,6 +79,9 @@ impl Intersector for KdTree {
     }
     fn any_hit(&self, ray: &Ray) -> bool {
         self.occluded(ray)
+    }
+    fn first_hit(&self, ray: &Ray) -> Option<Hit> {
+        KdTree::first_hit(self, ray)
     }
     fn triangle(&self, index: u32) -> Option<Triangle> {
         self.triangles().get(index as usize).copied()

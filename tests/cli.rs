@@ -121,6 +121,11 @@ fn trace_agrees_with_brute_force_for_every_generator() {
         let hits = a.chunks_exact(8).filter(|c| c[0..4] != [0xff; 4]).count();
         assert!(hits > 100, "{kind}: only {hits} hits: generator does not aim at the mesh");
         assert_eq!(summary["hits"], hits);
+        let any_hits = dir.path().join("any.hits");
+        ok(&["trace", &mesh, "--rays", s(&rays), "--out", s(&any_hits), "--any-hit"]);
+        let any = std::fs::read(&any_hits).unwrap();
+        let missed = |c: &[u8]| c[0..4] == [0xff; 4];
+        assert!(any.chunks_exact(8).zip(a.chunks_exact(8)).all(|(x, y)| missed(x) == missed(y)), "{kind}: any-hit");
     }
 }
 

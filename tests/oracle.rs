@@ -2,7 +2,7 @@
 //! and adversarial meshes and rays.
 
 use kdray::brute::BruteForce;
-use kdray::geometry::{Ray, Triangle, Vec3};
+use kdray::geometry::{PreparedRay, Ray, Triangle, Vec3};
 use kdray::kdtree::{BuildConfig, KdTree, Strategy as SplitStrategy};
 use kdray::mesh::Mesh;
 use proptest::prelude::*;
@@ -111,6 +111,13 @@ fn assert_agrees(tree: &KdTree, oracle: &BruteForce, ray: &Ray) -> Result<(), Te
     prop_assert_eq!(tree.intersect(ray), expected, "closest hit differs for {:?}", ray);
     prop_assert_eq!(tree.occluded(ray), expected.is_some(), "occluded differs for {:?}", ray);
     prop_assert_eq!(tree.intersect_with_stats(ray).0, expected);
+    // The first hit an any-hit query finds must be a real hit in the ray's range.
+    let first = tree.first_hit(ray);
+    prop_assert_eq!(first.is_some(), expected.is_some());
+    if let Some(h) = first {
+        let again = PreparedRay::new(ray).intersect(&tree.triangles()[h.triangle as usize], ray.tmin, ray.tmax);
+        prop_assert_eq!(again.map(|a| a.t), Some(h.t));
+    }
     Ok(())
 }
 

@@ -120,6 +120,13 @@ impl KdTree {
         self.traverse::<true, _>(ray, &mut Silent).is_some()
     }
 
+    /// Some hit with `ray.tmin <= t <= ray.tmax`, the first the traversal finds (not necessarily
+    /// the closest): what [`KdTree::occluded`] stops at, for callers that want to know which.
+    #[inline]
+    pub fn first_hit(&self, ray: &Ray) -> Option<Hit> {
+        self.traverse::<true, _>(ray, &mut Silent)
+    }
+
     /// [`KdTree::intersect`] that also counts triangle tests and records visited nodes.
     pub fn intersect_with_stats(&self, ray: &Ray) -> (Option<Hit>, QueryStats) {
         let mut stats = QueryStats::default();
