@@ -489,6 +489,13 @@ fn write_ray_stats(path: &Path, mesh: &Mesh, args: &BuildArgs, rays: &[Ray], any
 }
 
 fn make_rays(a: RaysArgs) -> Result<()> {
+    // Fail with a message rather than an abort when the rays (and their file image) cannot fit.
+    let mut probe: Vec<u8> = Vec::new();
+    a.count
+        .checked_mul(2 * std::mem::size_of::<Ray>())
+        .and_then(|bytes| probe.try_reserve_exact(bytes).ok())
+        .with_context(|| format!("--count {}: not enough memory for that many rays", a.count))?;
+    drop(probe);
     let mesh = load(&a.mesh)?;
     let tree = build(&mesh, &a.build)?;
     let rays = rays::generate(a.kind, &tree, &mesh.bounds(), a.count, a.seed)
