@@ -33,7 +33,9 @@ use std::time::Instant;
 
 /// A kd-tree over the triangles of a mesh.
 ///
-/// Nodes live in one array in depth-first order (left child of node `i` is node `i + 1`);
+/// Nodes live in one array in depth-first order (left child of node `i` is node `i + 1`, and a
+/// right child comes after its sibling's whole subtree), except that empty right leaves are
+/// gathered at the end so the traversal can skip them by index;
 /// `bounds[i]` is the box around every triangle referenced below node `i`; leaves point into
 /// `indices`, the primitive-index list, so a triangle straddling a split is referenced from
 /// several leaves without duplicating its geometry.
@@ -44,6 +46,9 @@ pub struct KdTree {
     indices: Vec<u32>,
     triangles: Vec<Triangle>,
     root_box: Aabb,
+    /// Index of the first of the empty right leaves, which are stored last (see
+    /// [`move_empty_right_leaves_last`]); `u32::MAX` for a single-leaf tree.
+    empty_tail: u32,
     /// Largest absolute coordinate of the root box, for the traversal's error bounds.
     scene_scale: f32,
     config: BuildConfig,
@@ -78,9 +83,11 @@ impl KdTree {
                 builder.build(root_box, PrimList { prims, candidates: build::Candidates::Uniform(samples) })
             }
         };
+        let (nodes, bounds, empty_tail) = move_empty_right_leaves_last(out.nodes, out.bounds);
         KdTree {
-            nodes: out.nodes,
-            bounds: out.bounds,
+            nodes,
+            bounds,
+            empty_tail,
             indices: out.indices,
             root_box,
             scene_scale: root_box.max_abs_coordinate(),
@@ -129,4 +136,36 @@ impl KdTree {
     pub fn build_seconds(&self) -> f64 {
         self.build_seconds
     }
+}
+
+/// Moves every empty leaf that is a right child to the end of the node array, keeping the order
+/// of everything else. The layout rules still hold (a left child is the next node; a right child
+/// comes after its sibling's whole subtree), and the traversal recognizes such a child as empty
+/// from its index alone, without loading it: half of the empty-space cut-offs leave one.
+fn move_empty_right_leaves_last(nodes: Vec<Node>, bounds: Vec<Aabb>) -> (Vec<Node>, Vec<Aabb>, u32) {
+    let mut moved = vec![false; nodes.len()];
+    for n in nodes.iter().filter(|n| !n.is_leaf()) {
+        let r = n.right_child() as usize;
+        moved[r] = nodes[r].is_leaf() && nodes[r].count() == 0;
+    }
+    let kept = moved.iter().filter(|&&m| !m).count() as u32;
+    let (mut next_kept, mut next_moved) = (0u32, kept);
+    let new_index: Vec<u32> = moved
+        .iter()
+        .map(|&m| {
+            let slot = if m { &mut next_moved } else { &mut next_kept };
+            *slot += 1;
+            *slot - 1
+        })
+        .collect();
+    let mut new_nodes = vec![Node::leaf(0, 0); nodes.len()];
+    let mut new_bounds = vec![Aabb::EMPTY; nodes.len()];
+    for (i, n) in nodes.iter().enumerate() {
+        let j = new_index[i] as usize;
+        new_nodes[j] =
+            if n.is_leaf() { *n } else { Node::internal(n.axis(), n.split(), new_index[n.right_child() as usize]) };
+        new_bounds[j] = bounds[i];
+    }
+    let tail = if kept as usize == nodes.len() { u32::MAX } else { kept };
+    (new_nodes, new_bounds, tail)
 }

@@ -167,6 +167,8 @@ impl KdTree {
                 let right = node.right_child();
                 let (first, second) = if dir_negative[axis] { (right, left) } else { (left, right) };
                 let t_split = (split - tr.origin[axis]) * tr.inv_dir[axis];
+                // Empty right leaves sit at the end of the array: known empty without a load.
+                let tail = self.empty_tail;
                 if t_split.abs() < f32::INFINITY {
                     let pad = tr.pad_at(t_split);
                     if t_split - pad > t1 {
@@ -174,8 +176,10 @@ impl KdTree {
                     } else if t_split + pad < t0 {
                         node_index = second;
                     } else {
-                        stack[stack_len] = StackEntry { node: second, tmin: t0.max(t_split - pad), tmax: t1 };
-                        stack_len += 1;
+                        if second < tail {
+                            stack[stack_len] = StackEntry { node: second, tmin: t0.max(t_split - pad), tmax: t1 };
+                            stack_len += 1;
+                        }
                         node_index = first;
                         t1 = t1.min(t_split + pad);
                     }
@@ -184,23 +188,27 @@ impl KdTree {
                     node_index = if tr.origin[axis] < split { left } else { right };
                 } else {
                     // In the plane, or so nearly parallel that the distance overflowed: both.
-                    stack[stack_len] = StackEntry { node: second, tmin: t0, tmax: t1 };
-                    stack_len += 1;
+                    if second < tail {
+                        stack[stack_len] = StackEntry { node: second, tmin: t0, tmax: t1 };
+                        stack_len += 1;
+                    }
                     node_index = first;
                 }
-                continue;
-            }
-
-            let entries = &self.indices[node.triangle_range()];
-            rec.tests(entries.len() as u32);
-            for &tri in entries {
-                if let Some(h) = prepared.intersect(&self.triangles[tri as usize], ray.tmin, best_t) {
-                    if ANY_HIT {
-                        return Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
-                    }
-                    if Hit::beats(h.t, tri, &best) {
-                        best_t = h.t;
-                        best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                if node_index < tail {
+                    continue;
+                }
+            } else {
+                let entries = &self.indices[node.triangle_range()];
+                rec.tests(entries.len() as u32);
+                for &tri in entries {
+                    if let Some(h) = prepared.intersect(&self.triangles[tri as usize], ray.tmin, best_t) {
+                        if ANY_HIT {
+                            return Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                        }
+                        if Hit::beats(h.t, tri, &best) {
+                            best_t = h.t;
+                            best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                        }
                     }
                 }
             }
