@@ -9,6 +9,17 @@ use rayon::prelude::*;
 /// balance the load when some rays are far costlier than others.
 const BATCH_CHUNK: usize = 1024;
 
+/// `query` for every ray, in order, in chunks of [`BATCH_CHUNK`] on the current rayon pool.
+fn map_rays<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&Ray) -> T + Sync) -> Vec<T> {
+    let mut out = vec![T::default(); rays.len()];
+    out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(answers, rays)| {
+        for (a, r) in answers.iter_mut().zip(rays) {
+            *a = query(r);
+        }
+    });
+    out
+}
+
 /// Anything that answers closest-hit and any-hit ray queries.
 ///
 /// ```
@@ -38,13 +49,7 @@ pub trait Intersector: Sync {
 
     /// [`Intersector::first_hit`] for every ray, in parallel on the current rayon pool.
     fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
-        let mut out = vec![None; rays.len()];
-        out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(hits, rays)| {
-            for (h, r) in hits.iter_mut().zip(rays) {
-                *h = self.first_hit(r);
-            }
-        });
-        out
+        map_rays(rays, |r| self.first_hit(r))
     }
 
     /// The corners of triangle `index` of the mesh, if there is one.
@@ -52,24 +57,12 @@ pub trait Intersector: Sync {
 
     /// [`Intersector::closest_hit`] for every ray, in parallel on the current rayon pool.
     fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
-        let mut out = vec![None; rays.len()];
-        out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(hits, rays)| {
-            for (h, r) in hits.iter_mut().zip(rays) {
-                *h = self.closest_hit(r);
-            }
-        });
-        out
+        map_rays(rays, |r| self.closest_hit(r))
     }
 
     /// [`Intersector::any_hit`] for every ray, in parallel on the current rayon pool.
     fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
-        let mut out = vec![false; rays.len()];
-        out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(hits, rays)| {
-            for (h, r) in hits.iter_mut().zip(rays) {
-                *h = self.any_hit(r);
-            }
-        });
-        out
+        map_rays(rays, |r| self.any_hit(r))
     }
 }
 
