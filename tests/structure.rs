@@ -24,18 +24,28 @@ fn six_triangles() -> Mesh {
 
 const ALL_STRATEGIES: [Strategy; 3] = [Strategy::Sah, Strategy::Endpoints, Strategy::Uniform { samples: 100 }];
 
+/// The setting of the specification's hand checks: no empty leaves and no depth limit to speak of.
+fn hand_check_config(
+    strategy: Strategy,
+    cost_traversal: f32,
+    cost_intersection: f32,
+    min_triangles: u32,
+) -> BuildConfig {
+    BuildConfig {
+        strategy,
+        cost_traversal,
+        cost_intersection,
+        min_triangles,
+        max_depth: Some(1000),
+        allow_empty_leaves: false,
+        ..BuildConfig::default()
+    }
+}
+
 #[test]
 fn hand_check_split_between_three_and_four() {
     for strategy in ALL_STRATEGIES {
-        let config = BuildConfig {
-            strategy,
-            cost_traversal: 1.0,
-            cost_intersection: 80.0,
-            min_triangles: 3,
-            max_depth: Some(1000),
-            allow_empty_leaves: false,
-            ..BuildConfig::default()
-        };
+        let config = hand_check_config(strategy, 1.0, 80.0, 3);
         let tree = KdTree::build(&six_triangles(), &config);
         let root = tree.nodes()[0];
         assert!(!root.is_leaf(), "{strategy}: root should split");
@@ -50,15 +60,7 @@ fn hand_check_split_between_three_and_four() {
 #[test]
 fn hand_check_expensive_traversal_gives_one_leaf() {
     for strategy in ALL_STRATEGIES {
-        let config = BuildConfig {
-            strategy,
-            cost_traversal: 1000.0,
-            cost_intersection: 64.0,
-            min_triangles: 1,
-            max_depth: Some(1000),
-            allow_empty_leaves: false,
-            ..BuildConfig::default()
-        };
+        let config = hand_check_config(strategy, 1000.0, 64.0, 1);
         let tree = KdTree::build(&six_triangles(), &config);
         assert_eq!(tree.nodes().len(), 1, "{strategy}");
         assert_eq!(tree.nodes()[0].count(), 6);

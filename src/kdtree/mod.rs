@@ -75,7 +75,7 @@ impl KdTree {
         let root_box = prims.iter().fold(Aabb::EMPTY, |b, p| b.union(&p.bounds));
         let builder = Builder::new(&triangles, config, prims.len());
         let out = match config.strategy {
-            Strategy::Sah => builder.build(root_box, EventNode::new(&prims)),
+            Strategy::Sah => builder.build(root_box, EventNode::new(prims)),
             Strategy::Endpoints => {
                 builder.build(root_box, PrimList { prims, candidates: build::Candidates::Endpoints })
             }
@@ -158,14 +158,18 @@ fn move_empty_right_leaves_last(nodes: Vec<Node>, bounds: Vec<Aabb>) -> (Vec<Nod
             *slot - 1
         })
         .collect();
+    // One array at a time, so that at most one old and one new array are alive together.
     let mut new_nodes = vec![Node::leaf(0, 0); nodes.len()];
-    let mut new_bounds = vec![Aabb::EMPTY; nodes.len()];
-    for (i, n) in nodes.iter().enumerate() {
-        let j = new_index[i] as usize;
-        new_nodes[j] =
+    for (n, &j) in nodes.iter().zip(&new_index) {
+        new_nodes[j as usize] =
             if n.is_leaf() { *n } else { Node::internal(n.axis(), n.split(), new_index[n.right_child() as usize]) };
-        new_bounds[j] = bounds[i];
     }
-    let tail = if kept as usize == nodes.len() { u32::MAX } else { kept };
+    drop(nodes);
+    let mut new_bounds = vec![Aabb::EMPTY; bounds.len()];
+    for (b, &j) in bounds.iter().zip(&new_index) {
+        new_bounds[j as usize] = *b;
+    }
+    drop(bounds);
+    let tail = if kept as usize == new_nodes.len() { u32::MAX } else { kept };
     (new_nodes, new_bounds, tail)
 }

@@ -91,7 +91,7 @@ pub(crate) struct EventNode {
 
 impl EventNode {
     /// The root: events of every reference, sorted once.
-    pub fn new(prims: &[Prim]) -> EventNode {
+    pub fn new(prims: Vec<Prim>) -> EventNode {
         let events = map_axes(prims.len(), |axis| {
             let mut ev = Vec::with_capacity(prims.len() * 2);
             for (i, p) in prims.iter().enumerate() {
@@ -100,7 +100,7 @@ impl EventNode {
             ev.par_sort_unstable();
             ev
         });
-        EventNode { prims: prims.to_vec(), events }
+        EventNode { prims, events }
     }
 
     /// The best plane on one axis by a single sweep over its sorted events.
