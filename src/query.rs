@@ -10,13 +10,21 @@ use rayon::prelude::*;
 const BATCH_CHUNK: usize = 1024;
 
 /// `query` for every ray, in order, in chunks of [`BATCH_CHUNK`] on the current rayon pool.
-fn map_rays<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&Ray) -> T + Sync) -> Vec<T> {
+pub(crate) fn map_rays<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&Ray) -> T + Sync) -> Vec<T> {
     let mut out = vec![T::default(); rays.len()];
     out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(answers, rays)| {
         for (a, r) in answers.iter_mut().zip(rays) {
             *a = query(r);
         }
     });
+    out
+}
+
+/// `query` over consecutive runs of rays (each at most [`BATCH_CHUNK`] long, in order) on the
+/// current rayon pool, for engines that answer several rays at once.
+fn map_ray_runs<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&[Ray], &mut [T]) + Sync) -> Vec<T> {
+    let mut out = vec![T::default(); rays.len()];
+    out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(answers, rays)| query(rays, answers));
     out
 }
 
@@ -75,6 +83,18 @@ impl Intersector for KdTree {
     }
     fn first_hit(&self, ray: &Ray) -> Option<Hit> {
         KdTree::first_hit(self, ray)
+    }
+    /// Four rays at a time: coherent groups go through the packet traversal, the rest ray by ray.
+    fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
+        map_ray_runs(rays, |r, out| self.intersect_stream(r, out))
+    }
+    /// Four rays at a time, as [`Intersector::intersect_all`].
+    fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
+        map_ray_runs(rays, |r, out| self.occluded_stream(r, out))
+    }
+    /// Four rays at a time, as [`Intersector::intersect_all`].
+    fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
+        map_ray_runs(rays, |r, out| self.first_hit_stream(r, out))
     }
     fn triangle(&self, index: u32) -> Option<Triangle> {
         self.triangles().get(index as usize).copied()

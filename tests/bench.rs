@@ -31,7 +31,7 @@ fn bench_runs_every_engine_on_every_kind_and_kdray_matches_brute_force() {
         assert!(bench::format_bench_table(rows).lines().count() > rows.len());
     })
     .unwrap();
-    let per_kind = 3 + 2 * engines::COMPETITORS.len();
+    let per_kind = 4 + 2 * engines::COMPETITORS.len();
     assert_eq!(batches, 3);
     assert_eq!(rows.len(), 3 * per_kind);
     for kind in ["camera", "diffuse", "random"] {
@@ -39,6 +39,8 @@ fn bench_runs_every_engine_on_every_kind_and_kdray_matches_brute_force() {
         assert_eq!(of_kind.len(), per_kind, "{kind}");
         let kdray = of_kind.iter().find(|r| r.engine == "kdray").unwrap();
         assert_eq!((kdray.kdray_ratio, kdray.rays, kdray.threads), (1.0, 3000, 2));
+        let single = of_kind.iter().find(|r| r.engine == "kdray single-ray").unwrap();
+        assert_eq!((single.compared, single.disagreements, single.single_ray_ratio), (3000, 0, Some(1.0)));
         let any = of_kind.iter().find(|r| r.engine == "kdray any-hit").unwrap();
         assert_eq!((any.query, any.compared, any.disagreements), (Query::AnyHit, 3000, 0));
         let brute = of_kind.iter().find(|r| r.engine.starts_with("brute force (sampled 300")).unwrap();
@@ -103,7 +105,7 @@ fn cli_bench_prints_one_json_line_per_engine() {
     let spot = spot();
     let out = kdray(&["bench", spot.to_str().unwrap(), "--kinds", "camera,random", "--count", "400", "--json"]);
     let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    assert_eq!(rows.len(), 2 * (3 + 2 * engines::COMPETITORS.len()));
+    assert_eq!(rows.len(), 2 * (4 + 2 * engines::COMPETITORS.len()));
     assert!(rows.iter().all(|r| r["mesh"] == "spot.ply" && r["rays"] == 400));
     let table = kdray(&["bench", spot.to_str().unwrap(), "--kinds", "diffuse", "--count", "300", "--threads", "1"]);
     assert!(table.starts_with("spot.ply (5856 triangles) — diffuse rays: 300, threads: 1"), "{table}");

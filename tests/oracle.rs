@@ -3,7 +3,7 @@
 
 use kdray::brute::BruteForce;
 use kdray::geometry::{PreparedRay, Ray, Triangle, Vec3};
-use kdray::kdtree::{BuildConfig, KdTree, Strategy as SplitStrategy};
+use kdray::kdtree::{BuildConfig, KdTree, PACKET_SIZE, Strategy as SplitStrategy};
 use kdray::mesh::Mesh;
 use proptest::prelude::*;
 
@@ -121,6 +121,39 @@ fn assert_agrees(tree: &KdTree, oracle: &BruteForce, ray: &Ray) -> Result<(), Te
     Ok(())
 }
 
+/// Four rays around `base`: the same ray, or origins and directions nudged by `nudges` (small
+/// enough that the group usually counts as coherent, so that it takes the packet path).
+fn packet_around(base: Ray, nudges: [(Vec3, Vec3); PACKET_SIZE - 1]) -> [Ray; PACKET_SIZE] {
+    let scale = base.direction.length();
+    let mut rays = [base; PACKET_SIZE];
+    for (r, (dorigin, ddirection)) in rays[1..].iter_mut().zip(nudges) {
+        r.origin += dorigin * 1e-4;
+        r.direction += ddirection * 0.01 * scale;
+    }
+    rays
+}
+
+fn nudge() -> impl Strategy<Value = (Vec3, Vec3)> {
+    let unit = || (-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0).prop_map(|(x, y, z)| Vec3::new(x, y, z));
+    prop_oneof![
+        1 => Just((Vec3::ZERO, Vec3::ZERO)),
+        3 => (unit(), unit()),
+        1 => (Just(Vec3::ZERO), unit()),
+    ]
+}
+
+/// The packet answers of four rays equal the single-ray answers bit for bit, and brute force.
+fn assert_packet_agrees(tree: &KdTree, oracle: &BruteForce, rays: &[Ray; PACKET_SIZE]) -> Result<(), TestCaseError> {
+    let hits = tree.intersect_packet(rays);
+    let occluded = tree.occluded_packet(rays);
+    for (i, ray) in rays.iter().enumerate() {
+        let expected = oracle.intersect(ray);
+        prop_assert_eq!(hits[i], expected, "packet closest hit differs for ray {} of {:?}", i, rays);
+        prop_assert_eq!(occluded[i], expected.is_some(), "packet occluded differs for ray {} of {:?}", i, rays);
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
 
@@ -146,4 +179,54 @@ proptest! {
             assert_agrees(&tree, &oracle, &ray)?;
         }
     }
+
+    #[test]
+    fn packets_match_brute_force(
+        mesh in mesh(),
+        config in config(),
+        groups in prop::collection::vec((ray(), nudge(), nudge(), nudge()), 1..16),
+    ) {
+        let tree = KdTree::build(&mesh, &config);
+        let oracle = BruteForce::new(&mesh);
+        for (base, a, b, c) in groups {
+            assert_packet_agrees(&tree, &oracle, &packet_around(base, [a, b, c]))?;
+        }
+    }
+
+    #[test]
+    fn packets_aimed_at_triangles_agree(
+        mesh in mesh(),
+        config in config(),
+        picks in prop::collection::vec(
+            (any::<prop::sample::Index>(), (0.0f32..1.0, 0.0f32..1.0), prop::array::uniform4((-0.01f32..0.01, -0.01f32..0.01)), point()),
+            1..16,
+        ),
+    ) {
+        prop_assume!(mesh.triangle_count() > 0);
+        let tree = KdTree::build(&mesh, &config);
+        let oracle = BruteForce::new(&mesh);
+        for (pick, (u0, v0), offsets, from) in picks {
+            // Four rays from one origin at nearby points of one triangle, often on its edges.
+            let t = mesh.triangle(pick.index(mesh.triangle_count()));
+            let rays = offsets.map(|(du, dv)| {
+                let (u, v) = ((u0 + du).clamp(0.0, 1.0), (v0 + dv).clamp(0.0, 1.0));
+                let target = t.a + (t.b - t.a) * u + (t.c - t.a) * v.min(1.0 - u).max(0.0);
+                Ray::new(from, target - from)
+            });
+            assert_packet_agrees(&tree, &oracle, &rays)?;
+        }
+    }
+}
+
+/// The generators above do exercise the packet path: most nudged groups are coherent.
+#[test]
+fn nudged_groups_are_mostly_coherent() {
+    let base = Ray::new(Vec3::new(0.5, -1.0, 0.25), Vec3::new(0.3, 1.0, -0.2));
+    let mut coherent = 0;
+    for i in 0..100 {
+        let f = |k: i32| ((i * 37 + k * 11) % 21 - 10) as f32 / 10.0;
+        let nudges = [0, 1, 2].map(|j| (Vec3::new(f(j), f(j + 3), f(j + 5)), Vec3::new(f(j + 7), f(j + 2), f(j + 9))));
+        coherent += kdray::kdtree::is_coherent(&packet_around(base, nudges), 2.0) as usize;
+    }
+    assert!(coherent >= 90, "only {coherent} of 100 groups are coherent");
 }

@@ -9,6 +9,7 @@ mod triangle;
 pub use aabb::Aabb;
 pub use glam::Vec3;
 pub use ray::{Hit, Ray};
+pub(crate) use triangle::dominant_axis;
 pub use triangle::{PreparedRay, Triangle, TriangleHit};
 
 /// One of the three coordinate axes.

@@ -146,6 +146,20 @@ pub struct TriangleHit {
     pub v: f32,
 }
 
+/// The axis of the largest component of `d` (the first of equal ones), the `kz` of
+/// [`PreparedRay`].
+#[inline(always)]
+pub(crate) fn dominant_axis(d: Vec3) -> usize {
+    let m = d.abs();
+    if m.x >= m.y && m.x >= m.z {
+        0
+    } else if m.y >= m.z {
+        1
+    } else {
+        2
+    }
+}
+
 /// A ray prepared for the watertight ray/triangle test of Woop, Benthin and Wald (JCGT 2013).
 ///
 /// The test shears space so that the ray runs along +z from the origin; a triangle is hit when
@@ -177,14 +191,7 @@ impl PreparedRay {
     #[inline]
     pub fn new(ray: &Ray) -> PreparedRay {
         let d = ray.direction;
-        let m = d.abs();
-        let kz = if m.x >= m.y && m.x >= m.z {
-            0
-        } else if m.y >= m.z {
-            1
-        } else {
-            2
-        };
+        let kz = dominant_axis(d);
         let mut kx = (kz + 1) % 3;
         let mut ky = (kx + 1) % 3;
         // Keep the winding of the projected triangle independent of the direction's sign.
@@ -192,6 +199,18 @@ impl PreparedRay {
             std::mem::swap(&mut kx, &mut ky);
         }
         PreparedRay { origin: ray.origin, kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
+    }
+
+    /// The axis permutation `(kx, ky, kz)`: `kz` is the direction's dominant axis.
+    #[inline]
+    pub fn permutation(&self) -> [usize; 3] {
+        [self.kx, self.ky, self.kz]
+    }
+
+    /// The shear constants `(sx, sy, sz)` of the test.
+    #[inline]
+    pub fn shear(&self) -> [f32; 3] {
+        [self.sx, self.sy, self.sz]
     }
 
     /// Intersects the ray with `tri`, accepting hits with `tmin <= t <= tmax`.

@@ -17,12 +17,14 @@ mod build;
 mod config;
 mod cost;
 mod node;
+mod packet;
 mod stats;
 mod traverse;
 
 pub use config::{BuildConfig, MAX_LEVELS, Strategy};
 pub use cost::SahCost;
 pub use node::Node;
+pub use packet::{PACKET_SIZE, is_coherent};
 pub use stats::TreeStats;
 pub use traverse::QueryStats;
 

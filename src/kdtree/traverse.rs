@@ -53,21 +53,21 @@ struct StackEntry {
 }
 
 /// Relative rounding error allowed for one computed split distance.
-const SPLIT_ERROR: f32 = 4.0 * f32::EPSILON;
+pub(super) const SPLIT_ERROR: f32 = 4.0 * f32::EPSILON;
 /// Multiple of `EPSILON * scale / |direction|` allowed for a computed triangle distance.
-const TRIANGLE_ERROR: f32 = 32.0 * f32::EPSILON;
+pub(super) const TRIANGLE_ERROR: f32 = 32.0 * f32::EPSILON;
 
 /// Per-ray constants of the traversal.
-struct TraversalRay {
+pub(super) struct TraversalRay {
     origin: Vec3,
     direction: Vec3,
-    inv_dir: Vec3,
+    pub(super) inv_dir: Vec3,
     /// Absolute error bound (in `t`) of distances computed for this ray.
-    pad: f32,
+    pub(super) pad: f32,
 }
 
 impl TraversalRay {
-    fn new(ray: &Ray, scene_scale: f32) -> TraversalRay {
+    pub(super) fn new(ray: &Ray, scene_scale: f32) -> TraversalRay {
         let scale = ray.origin.abs().max_element() + scene_scale;
         TraversalRay {
             origin: ray.origin,
@@ -84,7 +84,7 @@ impl TraversalRay {
     }
 
     /// The padded parameter range inside `b`, intersected with `[tmin, tmax]`.
-    fn clip(&self, b: &Aabb, tmin: f32, tmax: f32) -> Option<(f32, f32)> {
+    pub(super) fn clip(&self, b: &Aabb, tmin: f32, tmax: f32) -> Option<(f32, f32)> {
         if b.is_empty() {
             return None;
         }

@@ -113,6 +113,8 @@ pub struct EngineRun {
     pub mrays_per_s: f64,
     /// kdray's Mrays/s for the same query divided by this engine's (above 1: kdray is faster).
     pub kdray_ratio: f64,
+    /// For closest-hit rows: kdray's single-ray path (no packets) divided by this engine's.
+    pub single_ray_ratio: Option<f64>,
     /// Rays whose answers were compared with kdray's.
     pub compared: usize,
     /// How many of them disagree.
@@ -137,10 +139,16 @@ struct KdrayPath {
 }
 
 /// kdray's query paths, in order; the first is the reference every engine is checked against.
-/// A packet/stream path for coherent rays is one more line here.
+/// "kdray" is the default path (`kdray trace`): four rays at a time, as packets where they are
+/// coherent; "kdray single-ray" traces every ray alone.
 fn kdray_paths() -> Vec<KdrayPath> {
     vec![
         KdrayPath { name: "kdray", query: Query::Closest, run: |t, r| Answers::Closest(t.intersect_all(r)) },
+        KdrayPath {
+            name: SINGLE_RAY,
+            query: Query::Closest,
+            run: |t, r| Answers::Closest(crate::query::map_rays(r, |ray| t.intersect(ray))),
+        },
         KdrayPath { name: "kdray any-hit", query: Query::AnyHit, run: |t, r| Answers::AnyHit(t.occluded_all(r)) },
     ]
 }
@@ -296,6 +304,7 @@ impl RowContext<'_> {
             seconds,
             mrays_per_s: rays as f64 / seconds.max(f64::MIN_POSITIVE) / 1e6,
             kdray_ratio: 1.0,
+            single_ray_ratio: None,
             compared,
             disagreements,
             examples,
@@ -395,7 +404,11 @@ fn run_engine(cx: &RowContext, engine: &Engine, query: Query, reference: &[Optio
     cx.row(name, query, Some(engine.build_seconds), seconds, (rays.len(), n, examples), None)
 }
 
-/// Sets each row's ratio against kdray's first path for the same query.
+/// Name of kdray's closest-hit path without packets.
+const SINGLE_RAY: &str = "kdray single-ray";
+
+/// Sets each row's ratio against kdray's first path for the same query, and closest-hit rows'
+/// ratio against kdray's single-ray path.
 fn fill_ratios(rows: &mut [EngineRun]) {
     let kdray = |q: Query, rows: &[EngineRun]| {
         let names: Vec<&str> = kdray_paths().iter().filter(|p| p.query == q).map(|p| p.name).collect();
@@ -403,9 +416,11 @@ fn fill_ratios(rows: &mut [EngineRun]) {
     };
     let closest = kdray(Query::Closest, rows);
     let any = kdray(Query::AnyHit, rows);
+    let single = rows.iter().find(|r| r.engine == SINGLE_RAY).map(|r| r.mrays_per_s);
     for r in rows.iter_mut() {
         let base = if r.query == Query::Closest { closest } else { any };
         r.kdray_ratio = base.map_or(f64::NAN, |b| b / r.mrays_per_s);
+        r.single_ray_ratio = single.filter(|_| r.query == Query::Closest).map(|b| b / r.mrays_per_s);
     }
 }
 
@@ -421,14 +436,19 @@ pub fn format_bench_table(rows: &[EngineRun]) -> String {
     );
     let _ = writeln!(
         out,
-        "{:<44} {:>9} {:>10} {:>13}  disagreements vs kdray",
-        "engine", "build s", "Mrays/s", "kdray/engine"
+        "{:<44} {:>9} {:>10} {:>13} {:>14}  disagreements vs kdray",
+        "engine", "build s", "Mrays/s", "kdray/engine", "single/engine"
     );
     for r in rows {
         let build = r.build_s.map_or("-".into(), |s| format!("{s:.3}"));
         let check =
             if r.compared == 0 { "(reference)".to_string() } else { format!("{} / {}", r.disagreements, r.compared) };
-        let _ = writeln!(out, "{:<44} {:>9} {:>10.3} {:>13.2}  {check}", r.engine, build, r.mrays_per_s, r.kdray_ratio);
+        let single = r.single_ray_ratio.map_or("-".into(), |x| format!("{x:.2}"));
+        let _ = writeln!(
+            out,
+            "{:<44} {:>9} {:>10.3} {:>13.2} {:>14}  {check}",
+            r.engine, build, r.mrays_per_s, r.kdray_ratio, single
+        );
         for d in &r.examples {
             let _ = writeln!(out, "    ray {}: kdray {}, {} {}", d.ray, d.kdray, r.engine, d.engine);
         }
@@ -765,6 +785,7 @@ mod tests {
             seconds: 1000.0 / (mrays * 1e6),
             mrays_per_s: mrays,
             kdray_ratio: 1.0,
+            single_ray_ratio: None,
             compared: 1000,
             disagreements: 0,
             examples: vec![],
@@ -808,13 +829,16 @@ mod tests {
     fn ratios_compare_like_with_like() {
         let mut rows = vec![
             run("kdray", Query::Closest, 10.0),
+            run(SINGLE_RAY, Query::Closest, 5.0),
             run("kdray any-hit", Query::AnyHit, 30.0),
             run("embree", Query::Closest, 20.0),
             run("embree any-hit", Query::AnyHit, 15.0),
         ];
         fill_ratios(&mut rows);
         let ratios: Vec<f64> = rows.iter().map(|r| r.kdray_ratio).collect();
-        assert_eq!(ratios, vec![1.0, 1.0, 0.5, 2.0]);
+        assert_eq!(ratios, vec![1.0, 2.0, 1.0, 0.5, 2.0]);
+        let single: Vec<Option<f64>> = rows.iter().map(|r| r.single_ray_ratio).collect();
+        assert_eq!(single, vec![Some(0.5), Some(1.0), None, Some(0.25), None]);
     }
 
     #[test]

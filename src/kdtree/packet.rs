@@ -1,0 +1,407 @@
+//! Packet traversal for coherent rays: four rays walk the tree together (Wald, Slusallek,
+//! Benthin and Wagner, "Interactive Rendering with Coherent Ray Tracing", 2001). Each node and
+//! each triangle is loaded once for all four rays, and the split distances and the watertight
+//! triangle test run in the four SIMD lanes of a [`Vec4`].
+//!
+//! Four rays travel together only when they are *coherent* (see [`is_coherent`]): the same
+//! direction signs on every axis, so that they agree on which child is near; the same dominant
+//! axis, so that the triangle test uses one axis permutation; and nearly the same origin and
+//! direction, so that they visit nearly the same nodes. Other groups are answered ray by ray
+//! by the single-ray traversal.
+//!
+//! Every lane performs exactly the floating-point operations of the single-ray path
+//! ([`KdTree::intersect`]) in the same order, with the same error padding, so a packet returns
+//! bit-identical hits; the tests check that on every ray they run.
+
+use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
+use super::{KdTree, MAX_LEVELS, Node};
+use crate::geometry::{Hit, Ray, Triangle, dominant_axis};
+use glam::{BVec4A, Vec4};
+
+/// Rays per packet: the lanes of one SSE register.
+pub const PACKET_SIZE: usize = 4;
+
+/// Smallest cosine between two directions of a coherent packet (about 2.6 degrees apart).
+const COHERENT_COSINE: f32 = 0.999;
+/// Largest distance between two origins of a coherent packet, relative to the scene's size.
+const COHERENT_ORIGIN_SPREAD: f32 = 1e-3;
+
+/// One pending far child: which rays still need it, and each ray's interval inside it.
+#[derive(Clone, Copy)]
+struct PacketEntry {
+    node: u32,
+    rays: BVec4A,
+    tmin: Vec4,
+    tmax: Vec4,
+}
+
+const NO_ENTRY: PacketEntry = PacketEntry { node: 0, rays: BVec4A::FALSE, tmin: Vec4::ZERO, tmax: Vec4::ZERO };
+
+/// The per-lane constants of a coherent packet.
+struct PacketRays {
+    /// Origins, one vector per axis.
+    origin: [Vec4; 3],
+    /// Reciprocal directions, one vector per axis.
+    inv_dir: [Vec4; 3],
+    /// Error bound of each ray's computed distances (see the single-ray traversal).
+    pad: Vec4,
+    /// Shared axis permutation of the watertight test.
+    permutation: [usize; 3],
+    /// Shear constants of the watertight test, per lane.
+    shear: [Vec4; 3],
+    tmin: Vec4,
+    /// Whether the direction is negative on each axis (the same for every lane).
+    dir_negative: [bool; 3],
+}
+
+/// True when four rays can share one packet traversal: all valid, no zero (or subnormal)
+/// direction component, the same direction signs and dominant axis, and origins and directions
+/// close to each other (`scene_scale` sets the scale of the origin test). Only speed depends on
+/// this choice: [`KdTree::intersect_packet`] is exact for every group of rays.
+pub fn is_coherent(rays: &[Ray; PACKET_SIZE], scene_scale: f32) -> bool {
+    Lanes::gather(rays).is_coherent(scene_scale)
+}
+
+/// Four rays in structure-of-arrays form: one vector per coordinate.
+struct Lanes {
+    origin: [Vec4; 3],
+    direction: [Vec4; 3],
+    tmin: Vec4,
+    tmax: Vec4,
+}
+
+impl Lanes {
+    #[inline(always)]
+    fn gather(rays: &[Ray; PACKET_SIZE]) -> Lanes {
+        let lanes = |f: &dyn Fn(&Ray) -> f32| Vec4::new(f(&rays[0]), f(&rays[1]), f(&rays[2]), f(&rays[3]));
+        Lanes {
+            origin: [lanes(&|r| r.origin.x), lanes(&|r| r.origin.y), lanes(&|r| r.origin.z)],
+            direction: [lanes(&|r| r.direction.x), lanes(&|r| r.direction.y), lanes(&|r| r.direction.z)],
+            tmin: lanes(&|r| r.tmin),
+            tmax: lanes(&|r| r.tmax),
+        }
+    }
+
+    /// See [`is_coherent`].
+    #[inline(always)]
+    fn is_coherent(&self, scene_scale: f32) -> bool {
+        let [dx, dy, dz] = self.direction;
+        // Cheapest test first: on incoherent rays the sign test alone fails seven times in eight.
+        let same_sign = |d: Vec4| matches!(d.cmplt(Vec4::ZERO).bitmask(), 0 | 0b1111);
+        if !(same_sign(dx) && same_sign(dy) && same_sign(dz)) {
+            return false;
+        }
+        let finite = |v: Vec4| v.abs().cmplt(Vec4::INFINITY);
+        let valid = self.origin.iter().chain(&self.direction).fold(BVec4A::TRUE, |m, &v| m & finite(v))
+            & self.tmin.cmple(self.tmax);
+        // No zero or subnormal component, so that every reciprocal is finite.
+        let normal = |d: Vec4| d.abs().cmpge(Vec4::splat(f32::MIN_POSITIVE));
+        let (mx, my, mz) = (dx.abs(), dy.abs(), dz.abs());
+        // The dominant axis as `dominant_axis` picks it, lane by lane.
+        let x_major = mx.cmpge(my) & mx.cmpge(mz);
+        let y_major = !x_major & my.cmpge(mz);
+        let z_major = !x_major & !y_major;
+        let same_axis = x_major.all() || y_major.all() || z_major.all();
+        let splat0 = |v: Vec4| Vec4::splat(v.x);
+        let gap = Vec4::splat(COHERENT_ORIGIN_SPREAD)
+            * (Vec4::splat(scene_scale) + self.origin[0].abs().max(self.origin[1].abs()).max(self.origin[2].abs()));
+        let near_origin = self.origin.iter().fold(BVec4A::TRUE, |m, &o| m & (o - splat0(o)).abs().cmple(splat0(gap)));
+        let dot = dx * splat0(dx) + dy * splat0(dy) + dz * splat0(dz);
+        let len2 = dx * dx + dy * dy + dz * dz;
+        let c2 = Vec4::splat(COHERENT_COSINE * COHERENT_COSINE);
+        let aligned = dot.cmpgt(Vec4::ZERO) & (dot * dot).cmpge(c2 * len2 * splat0(len2));
+        same_axis && (valid & normal(dx) & normal(dy) & normal(dz) & near_origin & aligned).all()
+    }
+}
+
+impl KdTree {
+    /// The closest hits of four rays, as [`KdTree::intersect`] gives them, traced as one packet
+    /// when the rays are coherent (see [`is_coherent`]) and ray by ray otherwise.
+    ///
+    /// ```
+    /// use kdray::geometry::{Ray, Triangle, Vec3};
+    /// use kdray::kdtree::{BuildConfig, KdTree};
+    /// use kdray::mesh::Mesh;
+    /// let wall = Triangle::new(Vec3::new(-9.0, -9.0, 5.0), Vec3::new(9.0, -9.0, 5.0), Vec3::new(0.0, 9.0, 5.0));
+    /// let tree = KdTree::build(&Mesh::from_triangles(&[wall]).unwrap(), &BuildConfig::default());
+    /// let rays = [0.0, 0.01, 0.02, 0.03].map(|x| Ray::new(Vec3::ZERO, Vec3::new(x, 0.0, 1.0)));
+    /// let hits = tree.intersect_packet(&rays);
+    /// assert_eq!(hits, rays.map(|r| tree.intersect(&r)));
+    /// ```
+    pub fn intersect_packet(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
+        let lanes = Lanes::gather(rays);
+        if lanes.is_coherent(self.scene_scale) {
+            self.traverse_packet::<false>(rays, &lanes)
+        } else {
+            rays.each_ref().map(|r| self.intersect(r))
+        }
+    }
+
+    /// [`KdTree::occluded`] for four rays, traced as one packet when they are coherent; each
+    /// ray stops at its first hit.
+    pub fn occluded_packet(&self, rays: &[Ray; PACKET_SIZE]) -> [bool; PACKET_SIZE] {
+        let lanes = Lanes::gather(rays);
+        if lanes.is_coherent(self.scene_scale) {
+            self.traverse_packet::<true>(rays, &lanes).map(|h| h.is_some())
+        } else {
+            rays.each_ref().map(|r| self.occluded(r))
+        }
+    }
+
+    /// [`KdTree::first_hit`] for four rays, traced as one packet when they are coherent: each
+    /// ray's answer is the hit its any-hit traversal stops at.
+    pub fn first_hit_packet(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
+        let lanes = Lanes::gather(rays);
+        if lanes.is_coherent(self.scene_scale) {
+            self.traverse_packet::<true>(rays, &lanes)
+        } else {
+            rays.each_ref().map(|r| self.first_hit(r))
+        }
+    }
+
+    /// Closest hits of a slice of rays, taken four at a time through
+    /// [`KdTree::intersect_packet`] (the last few ray by ray), written to `out`.
+    pub fn intersect_stream(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        stream(rays, out, |g| self.intersect_packet(g), |r| self.intersect(r));
+    }
+
+    /// [`KdTree::intersect_stream`] for any-hit queries.
+    pub fn occluded_stream(&self, rays: &[Ray], out: &mut [bool]) {
+        stream(rays, out, |g| self.occluded_packet(g), |r| self.occluded(r));
+    }
+
+    /// [`KdTree::intersect_stream`] for [`KdTree::first_hit`].
+    pub fn first_hit_stream(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        stream(rays, out, |g| self.first_hit_packet(g), |r| self.first_hit(r));
+    }
+
+    /// The packet traversal loop: the single-ray loop of `traverse.rs` with a mask of the rays
+    /// that need the current node. With `ANY_HIT` each ray leaves at its first hit.
+    fn traverse_packet<const ANY_HIT: bool>(
+        &self,
+        rays: &[Ray; PACKET_SIZE],
+        lanes: &Lanes,
+    ) -> [Option<Hit>; PACKET_SIZE] {
+        let mut best: [Option<Hit>; PACKET_SIZE] = [None; PACKET_SIZE];
+        let Some((p, mut active, mut t0, mut t1)) = self.prepare_packet(rays, lanes) else {
+            return best;
+        };
+        let mut best_t = lanes.tmax;
+        // Rays that found their hit (any-hit only): they need no further node.
+        let mut done = BVec4A::FALSE;
+        let mut stack = [NO_ENTRY; MAX_LEVELS as usize];
+        let mut stack_len = 0usize;
+        let mut node_index = 0u32;
+        let tail = self.empty_tail;
+        loop {
+            let node: Node = self.nodes[node_index as usize];
+            if !node.is_leaf() {
+                let axis = node.axis();
+                let left = node_index + 1;
+                let right = node.right_child();
+                let (first, second) = if p.dir_negative[axis] { (right, left) } else { (left, right) };
+                let t_split = (Vec4::splat(node.split()) - p.origin[axis]) * p.inv_dir[axis];
+                let pad = p.pad + Vec4::splat(SPLIT_ERROR) * t_split.abs();
+                // A distance that overflowed sends its ray to both children with its interval.
+                let finite = t_split.abs().cmplt(Vec4::INFINITY);
+                let first_only = finite & (t_split - pad).cmpgt(t1);
+                let second_only = finite & !first_only & (t_split + pad).cmplt(t0);
+                let need_first = active & !second_only;
+                let need_second = active & !first_only;
+                let first_t1 = Vec4::select(finite, t1.min(t_split + pad), t1);
+                let second_t0 = Vec4::select(finite, t0.max(t_split - pad), t0);
+                let go_first = need_first.any() && first < tail;
+                let go_second = need_second.any() && second < tail;
+                if go_first {
+                    if go_second {
+                        stack[stack_len] = PacketEntry { node: second, rays: need_second, tmin: second_t0, tmax: t1 };
+                        stack_len += 1;
+                    }
+                    (node_index, active, t1) = (first, need_first, first_t1);
+                    continue;
+                }
+                if go_second {
+                    (node_index, active, t0) = (second, need_second, second_t0);
+                    continue;
+                }
+            } else {
+                for &tri in &self.indices[node.triangle_range()] {
+                    let hits = intersect4(&p, &self.triangles[tri as usize], active, best_t);
+                    for lane in set_lanes(hits.valid) {
+                        let t = hits.t.to_array()[lane];
+                        if ANY_HIT || Hit::beats(t, tri, &best[lane]) {
+                            let inv = 1.0 / hits.det.to_array()[lane];
+                            let (u, v) = (hits.v.to_array()[lane] * inv, hits.w.to_array()[lane] * inv);
+                            best[lane] = Some(Hit { triangle: tri, t, u, v });
+                            let mut ts = best_t.to_array();
+                            ts[lane] = t;
+                            best_t = Vec4::from_array(ts);
+                        }
+                    }
+                    if ANY_HIT {
+                        done |= hits.valid;
+                        active &= !hits.valid;
+                        if !active.any() {
+                            break;
+                        }
+                    }
+                }
+            }
+
+            // Next node: the pending one nearest the top of the stack that some ray still needs,
+            // that is, that starts no farther than the ray's closest hit.
+            loop {
+                if stack_len == 0 {
+                    return best;
+                }
+                stack_len -= 1;
+                let e = stack[stack_len];
+                let still = e.rays & !done & e.tmin.cmple(best_t);
+                if still.any() {
+                    (node_index, active, t0, t1) = (e.node, still, e.tmin, e.tmax);
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Per-lane constants and each ray's interval inside the root box, for coherent rays;
+    /// `None` when no ray enters the box. Lane for lane the same operations as
+    /// `TraversalRay::new`, `TraversalRay::clip` and `PreparedRay::new`.
+    #[inline(always)]
+    fn prepare_packet(&self, rays: &[Ray; PACKET_SIZE], lanes: &Lanes) -> Option<(PacketRays, BVec4A, Vec4, Vec4)> {
+        if self.root_box.is_empty() {
+            return None;
+        }
+        let d = lanes.direction;
+        let max_abs = |v: [Vec4; 3]| v[0].abs().max(v[1].abs()).max(v[2].abs());
+        let inv_dir = d.map(|c| Vec4::ONE / c);
+        let scale = max_abs(lanes.origin) + Vec4::splat(self.scene_scale);
+        let pad = Vec4::splat(TRIANGLE_ERROR) * scale / max_abs(d);
+        let pad_at = |t: Vec4| pad + Vec4::splat(SPLIT_ERROR) * t.abs();
+        let (mut t0, mut t1) = (lanes.tmin, lanes.tmax);
+        let mut overflow = BVec4A::FALSE;
+        for (a, (&origin, &inv)) in lanes.origin.iter().zip(&inv_dir).enumerate() {
+            let near = (Vec4::splat(self.root_box.min[a]) - origin) * inv;
+            let far = (Vec4::splat(self.root_box.max[a]) - origin) * inv;
+            overflow |= !(near.abs().cmplt(Vec4::INFINITY) & far.abs().cmplt(Vec4::INFINITY));
+            let (near, far) = (near.min(far), near.max(far));
+            t0 = t0.max(near - pad_at(near));
+            t1 = t1.min(far + pad_at(far));
+        }
+        if overflow.any() {
+            // A distance overflowed, where the vector min and max would differ from the scalar
+            // ones on NaN: clip those rays the scalar way.
+            let (mut a0, mut a1) = (t0.to_array(), t1.to_array());
+            for l in set_lanes(overflow) {
+                let clipped =
+                    TraversalRay::new(&rays[l], self.scene_scale).clip(&self.root_box, rays[l].tmin, rays[l].tmax);
+                (a0[l], a1[l]) = clipped.unwrap_or((f32::INFINITY, f32::NEG_INFINITY));
+            }
+            (t0, t1) = (Vec4::from_array(a0), Vec4::from_array(a1));
+        }
+        let active = t0.cmple(t1) & t0.cmplt(Vec4::INFINITY) & t1.cmpgt(Vec4::NEG_INFINITY);
+        if !active.any() {
+            return None;
+        }
+        // The watertight test's permutation and shear (every lane has the same dominant axis
+        // and signs).
+        let kz = dominant_axis(rays[0].direction);
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        if rays[0].direction[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let first = rays[0].direction;
+        let p = PacketRays {
+            origin: lanes.origin,
+            inv_dir,
+            pad,
+            permutation: [kx, ky, kz],
+            shear: [d[kx] / d[kz], d[ky] / d[kz], Vec4::ONE / d[kz]],
+            tmin: lanes.tmin,
+            dir_negative: [first.x < 0.0, first.y < 0.0, first.z < 0.0],
+        };
+        Some((p, active, t0, t1))
+    }
+}
+
+/// Answers `rays` into `out`, four at a time with `packet` and the remainder with `single`.
+#[inline(always)]
+fn stream<T: Copy>(
+    rays: &[Ray],
+    out: &mut [T],
+    packet: impl Fn(&[Ray; PACKET_SIZE]) -> [T; PACKET_SIZE],
+    single: impl Fn(&Ray) -> T,
+) {
+    assert_eq!(rays.len(), out.len(), "one answer per ray");
+    let mut groups = rays.chunks_exact(PACKET_SIZE);
+    let mut answers = out.chunks_exact_mut(PACKET_SIZE);
+    for (group, answer) in (&mut groups).zip(&mut answers) {
+        answer.copy_from_slice(&packet(group.try_into().expect("chunks of PACKET_SIZE")));
+    }
+    for (r, a) in groups.remainder().iter().zip(answers.into_remainder()) {
+        *a = single(r);
+    }
+}
+
+/// The lane results of one triangle test: `valid` marks the lanes that hit within range.
+struct LaneHits {
+    valid: BVec4A,
+    t: Vec4,
+    det: Vec4,
+    v: Vec4,
+    w: Vec4,
+}
+
+/// The watertight test of [`PreparedRay::intersect`] for the four rays of a packet, in the same
+/// operations and order, so each lane's result is bit-identical to the single-ray test. Only
+/// lanes in `active` can hit; `tmax` is each lane's closest hit so far.
+#[inline(always)]
+fn intersect4(p: &PacketRays, tri: &Triangle, active: BVec4A, tmax: Vec4) -> LaneHits {
+    let [kx, ky, kz] = p.permutation;
+    let [sx, sy, sz] = p.shear;
+    let rel = |v: glam::Vec3, k: usize| Vec4::splat(v[k]) - p.origin[k];
+    let (a_z, b_z, c_z) = (rel(tri.a, kz), rel(tri.b, kz), rel(tri.c, kz));
+    let ax = rel(tri.a, kx) - sx * a_z;
+    let ay = rel(tri.a, ky) - sy * a_z;
+    let bx = rel(tri.b, kx) - sx * b_z;
+    let by = rel(tri.b, ky) - sy * b_z;
+    let cx = rel(tri.c, kx) - sx * c_z;
+    let cy = rel(tri.c, ky) - sy * c_z;
+    let mut u = cx * by - cy * bx;
+    let mut v = ax * cy - ay * cx;
+    let mut w = bx * ay - by * ax;
+    let zero = active & (u.cmpeq(Vec4::ZERO) | v.cmpeq(Vec4::ZERO) | w.cmpeq(Vec4::ZERO));
+    if zero.any() {
+        // Exactly on an edge in f32: recompute those lanes in f64, as the single-ray test does.
+        let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
+        let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
+        let (axa, aya, bxa, bya, cxa, cya) =
+            (ax.to_array(), ay.to_array(), bx.to_array(), by.to_array(), cx.to_array(), cy.to_array());
+        for l in set_lanes(zero) {
+            ua[l] = f(cxa[l], bya[l], cya[l], bxa[l]);
+            va[l] = f(axa[l], cya[l], aya[l], cxa[l]);
+            wa[l] = f(bxa[l], aya[l], bya[l], axa[l]);
+        }
+        (u, v, w) = (Vec4::from_array(ua), Vec4::from_array(va), Vec4::from_array(wa));
+    }
+    let negative = u.cmplt(Vec4::ZERO) | v.cmplt(Vec4::ZERO) | w.cmplt(Vec4::ZERO);
+    let positive = u.cmpgt(Vec4::ZERO) | v.cmpgt(Vec4::ZERO) | w.cmpgt(Vec4::ZERO);
+    let det = u + v + w;
+    let t = (u * (sz * a_z) + v * (sz * b_z) + w * (sz * c_z)) / det;
+    let valid = active
+        & !(negative & positive)
+        & det.cmpne(Vec4::ZERO)
+        & t.cmpge(p.tmin)
+        & t.cmple(tmax)
+        & t.abs().cmplt(Vec4::INFINITY);
+    LaneHits { valid, t, det, v, w }
+}
+
+/// The indices of the set lanes of `mask`, lowest first.
+#[inline(always)]
+fn set_lanes(mask: BVec4A) -> impl Iterator<Item = usize> {
+    let bits = mask.bitmask();
+    (0..PACKET_SIZE).filter(move |l| bits & (1 << l) != 0)
+}
