@@ -55,9 +55,34 @@ pub trait Intersector: Sync {
         self.closest_hit(ray)
     }
 
+    /// [`Intersector::closest_hit`] for a run of rays on the calling thread, written to `out`
+    /// (one answer per ray). Engines that trace several rays at once override it; the batch
+    /// queries below are built on it.
+    fn closest_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        for (o, r) in out.iter_mut().zip(rays) {
+            *o = self.closest_hit(r);
+        }
+    }
+
+    /// [`Intersector::any_hit`] for a run of rays on the calling thread, as
+    /// [`Intersector::closest_hits`].
+    fn any_hits(&self, rays: &[Ray], out: &mut [bool]) {
+        for (o, r) in out.iter_mut().zip(rays) {
+            *o = self.any_hit(r);
+        }
+    }
+
+    /// [`Intersector::first_hit`] for a run of rays on the calling thread, as
+    /// [`Intersector::closest_hits`].
+    fn first_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        for (o, r) in out.iter_mut().zip(rays) {
+            *o = self.first_hit(r);
+        }
+    }
+
     /// [`Intersector::first_hit`] for every ray, in parallel on the current rayon pool.
     fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
-        map_rays(rays, |r| self.first_hit(r))
+        map_ray_runs(rays, |r, out| self.first_hits(r, out))
     }
 
     /// The corners of triangle `index` of the mesh, if there is one.
@@ -65,12 +90,12 @@ pub trait Intersector: Sync {
 
     /// [`Intersector::closest_hit`] for every ray, in parallel on the current rayon pool.
     fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
-        map_rays(rays, |r| self.closest_hit(r))
+        map_ray_runs(rays, |r, out| self.closest_hits(r, out))
     }
 
     /// [`Intersector::any_hit`] for every ray, in parallel on the current rayon pool.
     fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
-        map_rays(rays, |r| self.any_hit(r))
+        map_ray_runs(rays, |r, out| self.any_hits(r, out))
     }
 }
 
@@ -85,16 +110,16 @@ impl Intersector for KdTree {
         KdTree::first_hit(self, ray)
     }
     /// Four rays at a time: coherent groups go through the packet traversal, the rest ray by ray.
-    fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
-        map_ray_runs(rays, |r, out| self.intersect_stream(r, out))
+    fn closest_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        self.intersect_stream(rays, out);
     }
-    /// Four rays at a time, as [`Intersector::intersect_all`].
-    fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
-        map_ray_runs(rays, |r, out| self.occluded_stream(r, out))
+    /// Four rays at a time, as [`Intersector::closest_hits`].
+    fn any_hits(&self, rays: &[Ray], out: &mut [bool]) {
+        self.occluded_stream(rays, out);
     }
-    /// Four rays at a time, as [`Intersector::intersect_all`].
-    fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
-        map_ray_runs(rays, |r, out| self.first_hit_stream(r, out))
+    /// Four rays at a time, as [`Intersector::closest_hits`].
+    fn first_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        self.first_hit_stream(rays, out);
     }
     fn triangle(&self, index: u32) -> Option<Triangle> {
         self.triangles().get(index as usize).copied()

@@ -106,11 +106,19 @@ const BACKGROUND: [u8; 3] = [30, 30, 38];
 pub fn render(engine: &dyn Intersector, view: &View, shade: Shade, on_row: &(dyn Fn() + Sync)) -> Image {
     // Secondary rays are lifted off surfaces by a fraction of this distance.
     let scale = view.target_distance().max(f32::MIN_POSITIVE);
-    let rgb = rows(view, on_row, |pixel, ray| {
-        let Some(hit) = engine.closest_hit(ray) else {
-            return BACKGROUND;
-        };
-        shade_hit(engine, ray, &hit, shade, scale, pixel)
+    let w = view.width as usize;
+    let mut rgb = vec![0u8; w * view.height as usize * 3];
+    rgb.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
+        // A row's primary rays at once, so that the tree can trace neighbours as packets.
+        let rays: Vec<Ray> =
+            (0..w).map(|x| view.camera.pixel_ray(x as u32, y as u32, view.width, view.height)).collect();
+        let mut hits = vec![None; w];
+        engine.closest_hits(&rays, &mut hits);
+        for (x, (ray, hit)) in rays.iter().zip(&hits).enumerate() {
+            let colour = hit.map_or(BACKGROUND, |h| shade_hit(engine, ray, &h, shade, scale, (y * w + x) as u64));
+            row[x * 3..x * 3 + 3].copy_from_slice(&colour);
+        }
+        on_row();
     });
     Image { width: view.width, height: view.height, rgb }
 }
@@ -301,20 +309,6 @@ pub fn colour_scale(x: f32) -> [u8; 3] {
         out[c] = ((STOPS[i][c] * (1.0 - f) + STOPS[i + 1][c] * f) * 255.0).round() as u8;
     }
     out
-}
-
-/// The image row by row in parallel; `pixel` gets the pixel's index (row-major) and its ray.
-fn rows(view: &View, on_row: &(dyn Fn() + Sync), pixel: impl Fn(u64, &Ray) -> [u8; 3] + Sync) -> Vec<u8> {
-    let w = view.width as usize;
-    let mut rgb = vec![0u8; w * view.height as usize * 3];
-    rgb.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
-        for x in 0..w {
-            let ray = view.camera.pixel_ray(x as u32, y as u32, view.width, view.height);
-            row[x * 3..x * 3 + 3].copy_from_slice(&pixel((y * w + x) as u64, &ray));
-        }
-        on_row();
-    });
-    rgb
 }
 
 impl View {
