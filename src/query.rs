@@ -109,15 +109,16 @@ impl Intersector for KdTree {
     fn first_hit(&self, ray: &Ray) -> Option<Hit> {
         KdTree::first_hit(self, ray)
     }
-    /// Four rays at a time: coherent groups go through the packet traversal, the rest ray by ray.
+    /// Coherent groups of four go through the packet traversal, the other rays through the
+    /// interleaved tracer (see [`KdTree::intersect_stream`]).
     fn closest_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
         self.intersect_stream(rays, out);
     }
-    /// Four rays at a time, as [`Intersector::closest_hits`].
+    /// Packets and interleaved rays, as [`Intersector::closest_hits`].
     fn any_hits(&self, rays: &[Ray], out: &mut [bool]) {
         self.occluded_stream(rays, out);
     }
-    /// Four rays at a time, as [`Intersector::closest_hits`].
+    /// Packets and interleaved rays, as [`Intersector::closest_hits`].
     fn first_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
         self.first_hit_stream(rays, out);
     }

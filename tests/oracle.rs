@@ -5,6 +5,7 @@ use kdray::brute::BruteForce;
 use kdray::geometry::{PreparedRay, Ray, Triangle, Vec3};
 use kdray::kdtree::{BuildConfig, KdTree, PACKET_SIZE, Strategy as SplitStrategy};
 use kdray::mesh::Mesh;
+use kdray::query::Intersector;
 use proptest::prelude::*;
 
 /// Coordinates on a coarse grid, so that triangles share planes, lie exactly on split planes
@@ -121,6 +122,17 @@ fn assert_agrees(tree: &KdTree, oracle: &BruteForce, ray: &Ray) -> Result<(), Te
     Ok(())
 }
 
+/// The batch queries (packets for coherent groups, interleaved single rays for the rest) agree
+/// with brute force ray for ray; the first hits they report are real hits.
+fn assert_stream_agrees(tree: &KdTree, oracle: &BruteForce, rays: &[Ray]) -> Result<(), TestCaseError> {
+    let expected: Vec<_> = rays.iter().map(|r| oracle.intersect(r)).collect();
+    prop_assert_eq!(tree.intersect_all(rays), expected.clone());
+    prop_assert_eq!(tree.occluded_all(rays), expected.iter().map(Option::is_some).collect::<Vec<_>>());
+    let first: Vec<_> = rays.iter().map(|r| tree.first_hit(r)).collect();
+    prop_assert_eq!(tree.first_hit_all(rays), first);
+    Ok(())
+}
+
 /// Four rays around `base`: the same ray, or origins and directions nudged by `nudges` (small
 /// enough that the group usually counts as coherent, so that it takes the packet path).
 fn packet_around(base: Ray, nudges: [(Vec3, Vec3); PACKET_SIZE - 1]) -> [Ray; PACKET_SIZE] {
@@ -164,6 +176,7 @@ proptest! {
         for ray in &rays {
             assert_agrees(&tree, &oracle, ray)?;
         }
+        assert_stream_agrees(&tree, &oracle, &rays)?;
     }
 
     #[test]
@@ -188,9 +201,13 @@ proptest! {
     ) {
         let tree = KdTree::build(&mesh, &config);
         let oracle = BruteForce::new(&mesh);
+        let mut all = Vec::new();
         for (base, a, b, c) in groups {
-            assert_packet_agrees(&tree, &oracle, &packet_around(base, [a, b, c]))?;
+            let rays = packet_around(base, [a, b, c]);
+            assert_packet_agrees(&tree, &oracle, &rays)?;
+            all.extend(rays);
         }
+        assert_stream_agrees(&tree, &oracle, &all)?;
     }
 
     #[test]

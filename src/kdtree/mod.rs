@@ -19,6 +19,7 @@ mod cost;
 mod node;
 mod packet;
 mod stats;
+mod stream;
 mod traverse;
 
 pub use config::{BuildConfig, MAX_LEVELS, Strategy};

@@ -159,20 +159,43 @@ impl KdTree {
         }
     }
 
-    /// Closest hits of a slice of rays, taken four at a time through
-    /// [`KdTree::intersect_packet`] (the last few ray by ray), written to `out`.
+    /// Closest hits of a slice of rays, as [`KdTree::intersect`] gives them, written to `out`:
+    /// each coherent group of four consecutive rays is traced as a packet, and all the other
+    /// rays are traced interleaved, several at a time, to hide memory latency.
     pub fn intersect_stream(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
-        stream(rays, out, |g| self.intersect_packet(g), |r| self.intersect(r));
+        self.stream::<false>(rays, out);
     }
 
     /// [`KdTree::intersect_stream`] for any-hit queries.
     pub fn occluded_stream(&self, rays: &[Ray], out: &mut [bool]) {
-        stream(rays, out, |g| self.occluded_packet(g), |r| self.occluded(r));
+        let mut hits = vec![None; rays.len()];
+        self.stream::<true>(rays, &mut hits);
+        for (o, h) in out.iter_mut().zip(&hits) {
+            *o = h.is_some();
+        }
     }
 
     /// [`KdTree::intersect_stream`] for [`KdTree::first_hit`].
     pub fn first_hit_stream(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
-        stream(rays, out, |g| self.first_hit_packet(g), |r| self.first_hit(r));
+        self.stream::<true>(rays, out);
+    }
+
+    /// Packets for the coherent groups, the interleaved tracer for the rest.
+    fn stream<const ANY_HIT: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        assert_eq!(rays.len(), out.len(), "one answer per ray");
+        let mut others = Vec::with_capacity(rays.len());
+        for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
+            let group: &[Ray; PACKET_SIZE] = group.try_into().expect("chunks of PACKET_SIZE");
+            let lanes = Lanes::gather(group);
+            let first = g * PACKET_SIZE;
+            if lanes.is_coherent(self.scene_scale) {
+                out[first..first + PACKET_SIZE].copy_from_slice(&self.traverse_packet::<ANY_HIT>(group, &lanes));
+            } else {
+                others.extend(first..first + PACKET_SIZE);
+            }
+        }
+        others.extend(rays.len() - rays.len() % PACKET_SIZE..rays.len());
+        self.trace_interleaved::<ANY_HIT>(rays, others, out);
     }
 
     /// The packet traversal loop: the single-ray loop of `traverse.rs` with a mask of the rays
@@ -323,25 +346,6 @@ impl KdTree {
             dir_negative: [first.x < 0.0, first.y < 0.0, first.z < 0.0],
         };
         Some((p, active, t0, t1))
-    }
-}
-
-/// Answers `rays` into `out`, four at a time with `packet` and the remainder with `single`.
-#[inline(always)]
-fn stream<T: Copy>(
-    rays: &[Ray],
-    out: &mut [T],
-    packet: impl Fn(&[Ray; PACKET_SIZE]) -> [T; PACKET_SIZE],
-    single: impl Fn(&Ray) -> T,
-) {
-    assert_eq!(rays.len(), out.len(), "one answer per ray");
-    let mut groups = rays.chunks_exact(PACKET_SIZE);
-    let mut answers = out.chunks_exact_mut(PACKET_SIZE);
-    for (group, answer) in (&mut groups).zip(&mut answers) {
-        answer.copy_from_slice(&packet(group.try_into().expect("chunks of PACKET_SIZE")));
-    }
-    for (r, a) in groups.remainder().iter().zip(answers.into_remainder()) {
-        *a = single(r);
     }
 }
 

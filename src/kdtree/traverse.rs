@@ -1,5 +1,7 @@
 //! Ray traversal: front to back with a small stack, as in Physically Based Rendering
-//! (3rd ed., 4.4.3), stopping as soon as the closest hit is nearer than the next node.
+//! (3rd ed., 4.4.3), stopping as soon as the closest hit is nearer than the next node. The loop
+//! body is [`Walk::step`] (one node per step, the child choice in `Walk::next_child`), so that
+//! the interleaved tracer of `stream.rs` can advance several rays in turn.
 //!
 //! Robustness: split-plane distances and triangle distances carry rounding errors, so the
 //! interval of each child is widened by a conservative bound on those errors. A node is then
@@ -22,12 +24,12 @@ pub struct QueryStats {
 
 /// Observes a traversal. The silent recorder compiles to nothing, so the counting mode costs
 /// the normal query path nothing.
-trait Recorder {
+pub(super) trait Recorder {
     fn visit(&mut self, node: u32);
     fn tests(&mut self, count: u32);
 }
 
-struct Silent;
+pub(super) struct Silent;
 
 impl Recorder for Silent {
     #[inline(always)]
@@ -46,7 +48,7 @@ impl Recorder for QueryStats {
 }
 
 #[derive(Clone, Copy, Default)]
-struct StackEntry {
+pub(super) struct StackEntry {
     node: u32,
     tmin: f32,
     tmax: f32,
@@ -58,6 +60,7 @@ pub(super) const SPLIT_ERROR: f32 = 4.0 * f32::EPSILON;
 pub(super) const TRIANGLE_ERROR: f32 = 32.0 * f32::EPSILON;
 
 /// Per-ray constants of the traversal.
+#[derive(Clone)]
 pub(super) struct TraversalRay {
     origin: Vec3,
     direction: Vec3,
@@ -144,89 +147,178 @@ impl KdTree {
     /// The traversal loop. With `ANY_HIT` it returns the first hit found, otherwise the closest.
     #[inline(always)]
     fn traverse<const ANY_HIT: bool, R: Recorder>(&self, ray: &Ray, rec: &mut R) -> Option<Hit> {
+        let mut walk = Walk::start(self, ray)?;
+        while walk.step::<ANY_HIT, false, R>(self, rec) {}
+        walk.best
+    }
+}
+
+/// One ray's traversal: front to back with a stack, one node per [`Walk::step`]. The single-ray
+/// queries run a walk to its end; the interleaved tracer (`stream.rs`) advances several walks in
+/// turn.
+#[derive(Clone)]
+pub(super) struct Walk {
+    tr: TraversalRay,
+    prepared: PreparedRay,
+    dir_negative: [bool; 3],
+    tmin: f32,
+    best_t: f32,
+    /// The answer so far; the answer once the walk is over.
+    pub(super) best: Option<Hit>,
+    /// The node the next step handles.
+    pub(super) node: u32,
+    t0: f32,
+    t1: f32,
+    stack_len: usize,
+    /// How far the current leaf is, when leaves are staged: 0 not yet seen, 1 its index entries
+    /// asked for, 2 its triangles asked for.
+    leaf_stage: u8,
+    stack: [StackEntry; MAX_LEVELS as usize],
+}
+
+impl Walk {
+    /// The walk of `ray` from the root, or `None` when the ray is invalid or misses the root box.
+    #[inline(always)]
+    pub(super) fn start(tree: &KdTree, ray: &Ray) -> Option<Walk> {
         if !ray.is_valid() {
             return None;
         }
-        let tr = TraversalRay::new(ray, self.scene_scale);
-        let (mut t0, mut t1) = tr.clip(&self.root_box, ray.tmin, ray.tmax)?;
-        let prepared = PreparedRay::new(ray);
-        let dir_negative = [ray.direction.x < 0.0, ray.direction.y < 0.0, ray.direction.z < 0.0];
+        let tr = TraversalRay::new(ray, tree.scene_scale);
+        let (t0, t1) = tr.clip(&tree.root_box, ray.tmin, ray.tmax)?;
+        let d = ray.direction;
+        Some(Walk {
+            tr,
+            prepared: PreparedRay::new(ray),
+            dir_negative: [d.x < 0.0, d.y < 0.0, d.z < 0.0],
+            tmin: ray.tmin,
+            best_t: ray.tmax,
+            best: None,
+            node: 0,
+            t0,
+            t1,
+            stack_len: 0,
+            leaf_stage: 0,
+            stack: [StackEntry::default(); MAX_LEVELS as usize],
+        })
+    }
 
-        let mut best: Option<Hit> = None;
-        let mut best_t = ray.tmax;
-        let mut stack = [StackEntry::default(); MAX_LEVELS as usize];
-        let mut stack_len = 0usize;
-        let mut node_index = 0u32;
-        loop {
-            rec.visit(node_index);
-            let node: Node = self.nodes[node_index as usize];
-            if !node.is_leaf() {
-                let axis = node.axis();
-                let split = node.split();
-                let left = node_index + 1;
-                let right = node.right_child();
-                let (first, second) = if dir_negative[axis] { (right, left) } else { (left, right) };
-                let t_split = (split - tr.origin[axis]) * tr.inv_dir[axis];
-                // Empty right leaves sit at the end of the array: known empty without a load.
-                let tail = self.empty_tail;
-                if t_split.abs() < f32::INFINITY {
-                    let pad = tr.pad_at(t_split);
-                    if t_split - pad > t1 {
-                        node_index = first;
-                    } else if t_split + pad < t0 {
-                        node_index = second;
-                    } else {
-                        if second < tail {
-                            stack[stack_len] = StackEntry { node: second, tmin: t0.max(t_split - pad), tmax: t1 };
-                            stack_len += 1;
-                        }
-                        node_index = first;
-                        t1 = t1.min(t_split + pad);
+    /// Handles the current node and moves to the next; false when the walk is over. With
+    /// `ANY_HIT` the walk ends at the first hit. With `STAGED` a leaf takes three steps: the
+    /// first prefetches its index entries, the second its triangles, the third tests them, so
+    /// that an interleaving caller overlaps those loads with other rays' work.
+    #[inline(always)]
+    pub(super) fn step<const ANY_HIT: bool, const STAGED: bool, R: Recorder>(
+        &mut self,
+        tree: &KdTree,
+        rec: &mut R,
+    ) -> bool {
+        let node: Node = tree.nodes[self.node as usize];
+        if !node.is_leaf() {
+            rec.visit(self.node);
+            if let Some(next) = self.next_child(node, tree.empty_tail) {
+                self.node = next;
+                return true;
+            }
+        } else {
+            let entries = &tree.indices[node.triangle_range()];
+            if STAGED {
+                match self.leaf_stage {
+                    0 if !entries.is_empty() => {
+                        prefetch(&entries[0]);
+                        self.leaf_stage = 1;
+                        return true;
                     }
-                } else if tr.direction[axis] == 0.0 && tr.origin[axis] != split {
-                    // Parallel to the plane: only the origin's side can be hit.
-                    node_index = if tr.origin[axis] < split { left } else { right };
-                } else {
-                    // In the plane, or so nearly parallel that the distance overflowed: both.
-                    if second < tail {
-                        stack[stack_len] = StackEntry { node: second, tmin: t0, tmax: t1 };
-                        stack_len += 1;
-                    }
-                    node_index = first;
-                }
-                if node_index < tail {
-                    continue;
-                }
-            } else {
-                let entries = &self.indices[node.triangle_range()];
-                rec.tests(entries.len() as u32);
-                for &tri in entries {
-                    if let Some(h) = prepared.intersect(&self.triangles[tri as usize], ray.tmin, best_t) {
-                        if ANY_HIT {
-                            return Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                    1 => {
+                        for &tri in entries {
+                            prefetch(&tree.triangles[tri as usize]);
                         }
-                        if Hit::beats(h.t, tri, &best) {
-                            best_t = h.t;
-                            best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
-                        }
+                        self.leaf_stage = 2;
+                        return true;
                     }
+                    _ => self.leaf_stage = 0,
                 }
             }
-
-            // Next node: skip every pending node that starts beyond the closest hit.
-            loop {
-                if stack_len == 0 {
-                    return best;
-                }
-                stack_len -= 1;
-                let e = stack[stack_len];
-                if e.tmin <= best_t {
-                    node_index = e.node;
-                    t0 = e.tmin;
-                    t1 = e.tmax;
-                    break;
+            rec.visit(self.node);
+            rec.tests(entries.len() as u32);
+            for &tri in entries {
+                if let Some(h) = self.prepared.intersect(&tree.triangles[tri as usize], self.tmin, self.best_t) {
+                    if ANY_HIT {
+                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                        return false;
+                    }
+                    if Hit::beats(h.t, tri, &self.best) {
+                        self.best_t = h.t;
+                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                    }
                 }
             }
         }
+        // Next node: skip every pending node that starts beyond the closest hit.
+        while self.stack_len > 0 {
+            self.stack_len -= 1;
+            let e = self.stack[self.stack_len];
+            if e.tmin <= self.best_t {
+                (self.node, self.t0, self.t1) = (e.node, e.tmin, e.tmax);
+                return true;
+            }
+        }
+        false
     }
+
+    /// The child of internal `node` to visit next, pushing the far child when the ray needs
+    /// both; `None` when the ray needs no non-empty child (empty right leaves sit at the end of
+    /// the array, at and after `tail`, known empty without a load).
+    #[inline(always)]
+    fn next_child(&mut self, node: Node, tail: u32) -> Option<u32> {
+        let tr = &self.tr;
+        let axis = node.axis();
+        let split = node.split();
+        let left = self.node + 1;
+        let right = node.right_child();
+        let (first, second) = if self.dir_negative[axis] { (right, left) } else { (left, right) };
+        let t_split = (split - tr.origin[axis]) * tr.inv_dir[axis];
+        let next = if t_split.abs() < f32::INFINITY {
+            let pad = tr.pad_at(t_split);
+            if t_split - pad > self.t1 {
+                first
+            } else if t_split + pad < self.t0 {
+                second
+            } else {
+                if second < tail {
+                    self.push(second, self.t0.max(t_split - pad), self.t1);
+                }
+                self.t1 = self.t1.min(t_split + pad);
+                first
+            }
+        } else if tr.direction[axis] == 0.0 && tr.origin[axis] != split {
+            // Parallel to the plane: only the origin's side can be hit.
+            if tr.origin[axis] < split { left } else { right }
+        } else {
+            // In the plane, or so nearly parallel that the distance overflowed: both.
+            if second < tail {
+                self.push(second, self.t0, self.t1);
+            }
+            first
+        };
+        (next < tail).then_some(next)
+    }
+
+    #[inline(always)]
+    fn push(&mut self, node: u32, tmin: f32, tmax: f32) {
+        self.stack[self.stack_len] = StackEntry { node, tmin, tmax };
+        self.stack_len += 1;
+    }
+}
+
+/// Asks for the cache line of `p` ahead of its use.
+#[inline(always)]
+pub(super) fn prefetch<T>(p: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is only a hint; it cannot fault, whatever the address.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>((p as *const T).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }

@@ -139,8 +139,9 @@ struct KdrayPath {
 }
 
 /// kdray's query paths, in order; the first is the reference every engine is checked against.
-/// "kdray" is the default path (`kdray trace`): four rays at a time, as packets where they are
-/// coherent; "kdray single-ray" traces every ray alone.
+/// "kdray" is the default path (`kdray trace`, [`KdTree::intersect_stream`]): packets of four
+/// where rays are coherent, the other rays interleaved; "kdray single-ray" traces every ray
+/// alone with [`KdTree::intersect`].
 fn kdray_paths() -> Vec<KdrayPath> {
     vec![
         KdrayPath { name: "kdray", query: Query::Closest, run: |t, r| Answers::Closest(t.intersect_all(r)) },
