@@ -2,6 +2,7 @@
 //! brute force on a sample; camera rays really travel as packets.
 
 use kdray::brute::BruteForce;
+use kdray::geometry::{Ray, Vec3};
 use kdray::kdtree::{BuildConfig, KdTree, PACKET_SIZE, is_coherent};
 use kdray::mesh::Mesh;
 use kdray::query::Intersector;
@@ -29,6 +30,30 @@ fn packets_equal_single_rays_and_brute_force_on_the_bunny() {
             assert_eq!(single[i], oracle.intersect(&rays[i]), "{kind} ray {i} differs from brute force");
         }
     }
+}
+
+/// Rays of a lens camera (origins spread over an aperture, aimed at a focal plane) are alike
+/// without being packet-coherent; the batch answers still equal the single-ray ones.
+#[test]
+fn lens_camera_rays_equal_single_rays() {
+    let (mesh, tree) = bunny();
+    let pinhole = generate(RayKind::Camera, &tree, &mesh.bounds(), 40_000, 1).unwrap();
+    let aperture = 0.02 * mesh.bounds().extent().max_element();
+    let rays: Vec<Ray> = pinhole
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let (u, v) = (((i * 7919) % 101) as f32 / 50.0 - 1.0, ((i * 104_729) % 97) as f32 / 48.0 - 1.0);
+            let origin = r.origin + Vec3::new(u, v, 0.0) * aperture;
+            Ray::new(origin, r.at(1.0) - origin)
+        })
+        .collect();
+    let coherent = rays.chunks_exact(PACKET_SIZE).filter(|g| is_coherent((*g).try_into().unwrap(), 1.0)).count();
+    assert!(coherent * 10 < rays.len() / PACKET_SIZE, "{coherent} lens groups are packet-coherent");
+    let single: Vec<_> = rays.iter().map(|r| tree.intersect(r)).collect();
+    assert!(tree.intersect_all(&rays) == single);
+    let first: Vec<_> = rays.iter().map(|r| tree.first_hit(r)).collect();
+    assert!(tree.first_hit_all(&rays) == first);
 }
 
 #[test]

@@ -25,6 +25,9 @@ pub const PACKET_SIZE: usize = 4;
 const COHERENT_COSINE: f32 = 0.999;
 /// Largest distance between two origins of a coherent packet, relative to the scene's size.
 const COHERENT_ORIGIN_SPREAD: f32 = 1e-3;
+/// The looser bounds of [`Coherence::Similar`] rays.
+const SIMILAR_COSINE: f32 = 0.99;
+const SIMILAR_ORIGIN_SPREAD: f32 = 0.02;
 
 /// One pending far child: which rays still need it, and each ray's interval inside it.
 #[derive(Clone, Copy)]
@@ -85,11 +88,28 @@ impl Lanes {
     /// See [`is_coherent`].
     #[inline(always)]
     fn is_coherent(&self, scene_scale: f32) -> bool {
+        self.coherence(scene_scale) == Coherence::Packet
+    }
+
+    /// How alike the four rays are (see [`Coherence`]).
+    #[inline(always)]
+    fn coherence(&self, scene_scale: f32) -> Coherence {
         let [dx, dy, dz] = self.direction;
         // Cheapest test first: on incoherent rays the sign test alone fails seven times in eight.
         let same_sign = |d: Vec4| matches!(d.cmplt(Vec4::ZERO).bitmask(), 0 | 0b1111);
         if !(same_sign(dx) && same_sign(dy) && same_sign(dz)) {
-            return false;
+            return Coherence::Scattered;
+        }
+        let splat0 = |v: Vec4| Vec4::splat(v.x);
+        let scale = Vec4::splat(scene_scale) + self.origin[0].abs().max(self.origin[1].abs()).max(self.origin[2].abs());
+        let origin_gap = self.origin.iter().fold(Vec4::ZERO, |m, &o| m.max((o - splat0(o)).abs()));
+        let near_origin = |spread: f32| origin_gap.cmple(splat0(scale) * Vec4::splat(spread));
+        let dot = dx * splat0(dx) + dy * splat0(dy) + dz * splat0(dz);
+        let len2 = dx * dx + dy * dy + dz * dz;
+        let cos2 = dot * dot;
+        let aligned = |cos: f32| dot.cmpgt(Vec4::ZERO) & cos2.cmpge(Vec4::splat(cos * cos) * len2 * splat0(len2));
+        if !(near_origin(SIMILAR_ORIGIN_SPREAD) & aligned(SIMILAR_COSINE)).all() {
+            return Coherence::Scattered;
         }
         let finite = |v: Vec4| v.abs().cmplt(Vec4::INFINITY);
         let valid = self.origin.iter().chain(&self.direction).fold(BVec4A::TRUE, |m, &v| m & finite(v))
@@ -102,16 +122,27 @@ impl Lanes {
         let y_major = !x_major & my.cmpge(mz);
         let z_major = !x_major & !y_major;
         let same_axis = x_major.all() || y_major.all() || z_major.all();
-        let splat0 = |v: Vec4| Vec4::splat(v.x);
-        let gap = Vec4::splat(COHERENT_ORIGIN_SPREAD)
-            * (Vec4::splat(scene_scale) + self.origin[0].abs().max(self.origin[1].abs()).max(self.origin[2].abs()));
-        let near_origin = self.origin.iter().fold(BVec4A::TRUE, |m, &o| m & (o - splat0(o)).abs().cmple(splat0(gap)));
-        let dot = dx * splat0(dx) + dy * splat0(dy) + dz * splat0(dz);
-        let len2 = dx * dx + dy * dy + dz * dz;
-        let c2 = Vec4::splat(COHERENT_COSINE * COHERENT_COSINE);
-        let aligned = dot.cmpgt(Vec4::ZERO) & (dot * dot).cmpge(c2 * len2 * splat0(len2));
-        same_axis && (valid & normal(dx) & normal(dy) & normal(dz) & near_origin & aligned).all()
+        let packet = valid
+            & normal(dx)
+            & normal(dy)
+            & normal(dz)
+            & near_origin(COHERENT_ORIGIN_SPREAD)
+            & aligned(COHERENT_COSINE);
+        if same_axis && packet.all() { Coherence::Packet } else { Coherence::Similar }
     }
+}
+
+/// How a batch query traces a group of four consecutive rays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Coherence {
+    /// Coherent: one packet traversal.
+    Packet,
+    /// Alike but not packet-coherent (a lens camera's rays, say): ray by ray, since rays that
+    /// follow nearly the same path find their nodes in the cache, and interleaving them would
+    /// only add work (measured 1.5x slower than single rays on such rays of the dragon).
+    Similar,
+    /// Unrelated rays: the interleaved tracer, which overlaps their cache misses.
+    Scattered,
 }
 
 impl KdTree {
@@ -188,10 +219,15 @@ impl KdTree {
             let group: &[Ray; PACKET_SIZE] = group.try_into().expect("chunks of PACKET_SIZE");
             let lanes = Lanes::gather(group);
             let first = g * PACKET_SIZE;
-            if lanes.is_coherent(self.scene_scale) {
-                out[first..first + PACKET_SIZE].copy_from_slice(&self.traverse_packet::<ANY_HIT>(group, &lanes));
-            } else {
-                others.extend(first..first + PACKET_SIZE);
+            let answers = &mut out[first..first + PACKET_SIZE];
+            match lanes.coherence(self.scene_scale) {
+                Coherence::Packet => answers.copy_from_slice(&self.traverse_packet::<ANY_HIT>(group, &lanes)),
+                Coherence::Similar => {
+                    for (a, r) in answers.iter_mut().zip(group) {
+                        *a = if ANY_HIT { self.first_hit(r) } else { self.intersect(r) };
+                    }
+                }
+                Coherence::Scattered => others.extend(first..first + PACKET_SIZE),
             }
         }
         others.extend(rays.len() - rays.len() % PACKET_SIZE..rays.len());
