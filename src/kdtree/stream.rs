@@ -26,11 +26,18 @@ impl KdTree {
         out: &mut [Option<Hit>],
     ) {
         let mut pending = which.into_iter();
+        // Each slot holds a ray's index and its walk; walks are restarted in place, since a
+        // walk with its stack is large enough that building and moving one per ray shows.
         let mut slots: Vec<(usize, Walk)> = Vec::with_capacity(IN_FLIGHT);
         while slots.len() < IN_FLIGHT {
-            match self.next_walk(rays, &mut pending, out) {
-                Some(w) => slots.push(w),
-                None => break,
+            slots.push((usize::MAX, Walk::idle()));
+            let (i, walk) = slots.last_mut().expect("just pushed");
+            match self.restart_next(rays, &mut pending, out, walk) {
+                Some(next) => *i = next,
+                None => {
+                    slots.pop();
+                    break;
+                }
             }
         }
         let mut k = 0;
@@ -41,8 +48,8 @@ impl KdTree {
                 k += 1;
             } else {
                 out[*i] = walk.best;
-                match self.next_walk(rays, &mut pending, out) {
-                    Some(w) => slots[k] = w,
+                match self.restart_next(rays, &mut pending, out, walk) {
+                    Some(next) => *i = next,
                     None => {
                         slots.swap_remove(k);
                     }
@@ -54,23 +61,22 @@ impl KdTree {
         }
     }
 
-    /// The walk of the next pending ray that enters the root box; the ones before it that miss
-    /// are answered on the way.
+    /// Restarts `walk` on the next pending ray that enters the root box and returns that ray's
+    /// index; the rays before it that miss are answered on the way.
     #[inline(always)]
-    fn next_walk(
+    fn restart_next(
         &self,
         rays: &[Ray],
         pending: &mut impl Iterator<Item = usize>,
         out: &mut [Option<Hit>],
-    ) -> Option<(usize, Walk)> {
+        walk: &mut Walk,
+    ) -> Option<usize> {
         for i in pending {
-            match Walk::start(self, &rays[i]) {
-                Some(w) => {
-                    prefetch(&self.nodes[0]);
-                    return Some((i, w));
-                }
-                None => out[i] = None,
+            if walk.restart(self, &rays[i]) {
+                prefetch(&self.nodes[0]);
+                return Some(i);
             }
+            out[i] = None;
         }
         None
     }

@@ -147,7 +147,10 @@ impl KdTree {
     /// The traversal loop. With `ANY_HIT` it returns the first hit found, otherwise the closest.
     #[inline(always)]
     fn traverse<const ANY_HIT: bool, R: Recorder>(&self, ray: &Ray, rec: &mut R) -> Option<Hit> {
-        let mut walk = Walk::start(self, ray)?;
+        let mut walk = Walk::idle();
+        if !walk.restart(self, ray) {
+            return None;
+        }
         while walk.step::<ANY_HIT, false, R>(self, rec) {}
         walk.best
     }
@@ -177,29 +180,45 @@ pub(super) struct Walk {
 }
 
 impl Walk {
-    /// The walk of `ray` from the root, or `None` when the ray is invalid or misses the root box.
+    /// A walk with no ray yet; [`Walk::restart`] gives it one.
     #[inline(always)]
-    pub(super) fn start(tree: &KdTree, ray: &Ray) -> Option<Walk> {
-        if !ray.is_valid() {
-            return None;
-        }
-        let tr = TraversalRay::new(ray, tree.scene_scale);
-        let (t0, t1) = tr.clip(&tree.root_box, ray.tmin, ray.tmax)?;
-        let d = ray.direction;
-        Some(Walk {
-            tr,
-            prepared: PreparedRay::new(ray),
-            dir_negative: [d.x < 0.0, d.y < 0.0, d.z < 0.0],
-            tmin: ray.tmin,
-            best_t: ray.tmax,
+    pub(super) fn idle() -> Walk {
+        let none = Ray::new(Vec3::ZERO, Vec3::X);
+        Walk {
+            tr: TraversalRay::new(&none, 0.0),
+            prepared: PreparedRay::new(&none),
+            dir_negative: [false; 3],
+            tmin: 0.0,
+            best_t: 0.0,
             best: None,
             node: 0,
-            t0,
-            t1,
+            t0: 0.0,
+            t1: 0.0,
             stack_len: 0,
             leaf_stage: 0,
             stack: [StackEntry::default(); MAX_LEVELS as usize],
-        })
+        }
+    }
+
+    /// Starts the walk of `ray` from the root, in place (the stack's old entries are never read
+    /// again, so they stay); false when the ray is invalid or misses the root box.
+    #[inline(always)]
+    pub(super) fn restart(&mut self, tree: &KdTree, ray: &Ray) -> bool {
+        if !ray.is_valid() {
+            return false;
+        }
+        let tr = TraversalRay::new(ray, tree.scene_scale);
+        let Some((t0, t1)) = tr.clip(&tree.root_box, ray.tmin, ray.tmax) else {
+            return false;
+        };
+        let d = ray.direction;
+        self.tr = tr;
+        self.prepared = PreparedRay::new(ray);
+        self.dir_negative = [d.x < 0.0, d.y < 0.0, d.z < 0.0];
+        (self.tmin, self.best_t, self.best) = (ray.tmin, ray.tmax, None);
+        (self.node, self.t0, self.t1) = (0, t0, t1);
+        (self.stack_len, self.leaf_stage) = (0, 0);
+        true
     }
 
     /// Handles the current node and moves to the next; false when the walk is over. With
