@@ -122,6 +122,23 @@ fn assert_agrees(tree: &KdTree, oracle: &BruteForce, ray: &Ray) -> Result<(), Te
     Ok(())
 }
 
+/// The plain definition of the closest hit: the scalar test on every non-degenerate triangle.
+fn naive_closest(mesh: &Mesh, ray: &Ray) -> Option<kdray::geometry::Hit> {
+    if !ray.is_valid() {
+        return None;
+    }
+    let prepared = PreparedRay::new(ray);
+    let mut best: Option<kdray::geometry::Hit> = None;
+    for (i, t) in mesh.triangles().enumerate().filter(|(_, t)| !t.is_degenerate()) {
+        if let Some(h) = prepared.intersect(&t, ray.tmin, best.map_or(ray.tmax, |b| b.t)) {
+            if kdray::geometry::Hit::beats(h.t, i as u32, &best) {
+                best = Some(kdray::geometry::Hit { triangle: i as u32, t: h.t, u: h.u, v: h.v });
+            }
+        }
+    }
+    best
+}
+
 /// The batch queries (packets for coherent groups, interleaved single rays for the rest) agree
 /// with brute force ray for ray; the first hits they report are real hits.
 fn assert_stream_agrees(tree: &KdTree, oracle: &BruteForce, rays: &[Ray]) -> Result<(), TestCaseError> {
@@ -190,6 +207,27 @@ proptest! {
             let target = t.a + (t.b - t.a) * u + (t.c - t.a) * v.min(1.0 - u).max(0.0);
             let ray = Ray::new(from, target - from);
             assert_agrees(&tree, &oracle, &ray)?;
+        }
+    }
+
+    #[test]
+    fn brute_force_prefilter_drops_no_hit(
+        mesh in mesh(),
+        rays in prop::collection::vec(ray(), 1..32),
+        picks in prop::collection::vec((any::<prop::sample::Index>(), 0.0f32..1.0, 0.0f32..1.0, point()), 1..16),
+    ) {
+        let oracle = BruteForce::new(&mesh);
+        let mut all = rays;
+        if mesh.triangle_count() > 0 {
+            for (pick, u, v, from) in picks {
+                let t = mesh.triangle(pick.index(mesh.triangle_count()));
+                all.push(Ray::new(from, t.a + (t.b - t.a) * u + (t.c - t.a) * v.min(1.0 - u).max(0.0) - from));
+            }
+        }
+        for ray in &all {
+            let expected = naive_closest(&mesh, ray);
+            prop_assert_eq!(oracle.intersect(ray), expected, "brute force differs from the plain loop for {:?}", ray);
+            prop_assert_eq!(oracle.occluded(ray), expected.is_some());
         }
     }
 
