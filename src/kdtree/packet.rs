@@ -6,8 +6,9 @@
 //! Four rays travel together only when they are *coherent* (see [`is_coherent`]): the same
 //! direction signs on every axis, so that they agree on which child is near; the same dominant
 //! axis, so that the triangle test uses one axis permutation; and nearly the same origin and
-//! direction, so that they visit nearly the same nodes. Other groups are answered ray by ray
-//! by the single-ray traversal.
+//! direction, so that they visit nearly the same nodes. `intersect_packet` answers other groups
+//! ray by ray; the batch queries (`intersect_stream` and friends) send groups of unrelated rays
+//! to the interleaved tracer of `stream.rs` instead, and only groups of alike rays ray by ray.
 //!
 //! Every lane performs exactly the floating-point operations of the single-ray path
 //! ([`KdTree::intersect`]) in the same order, with the same error padding, so a packet returns
