@@ -9,23 +9,21 @@ use rayon::prelude::*;
 /// balance the load when some rays are far costlier than others.
 const BATCH_CHUNK: usize = 1024;
 
-/// `query` for every ray, in order, in chunks of [`BATCH_CHUNK`] on the current rayon pool.
-pub(crate) fn map_rays<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&Ray) -> T + Sync) -> Vec<T> {
-    let mut out = vec![T::default(); rays.len()];
-    out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(answers, rays)| {
-        for (a, r) in answers.iter_mut().zip(rays) {
-            *a = query(r);
-        }
-    });
-    out
-}
-
 /// `query` over consecutive runs of rays (each at most [`BATCH_CHUNK`] long, in order) on the
-/// current rayon pool, for engines that answer several rays at once.
+/// current rayon pool.
 fn map_ray_runs<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&[Ray], &mut [T]) + Sync) -> Vec<T> {
     let mut out = vec![T::default(); rays.len()];
     out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(answers, rays)| query(rays, answers));
     out
+}
+
+/// `query` for every ray, in order, in parallel as [`map_ray_runs`] schedules it.
+pub(crate) fn map_rays<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&Ray) -> T + Sync) -> Vec<T> {
+    map_ray_runs(rays, |rays, answers| {
+        for (a, r) in answers.iter_mut().zip(rays) {
+            *a = query(r);
+        }
+    })
 }
 
 /// Anything that answers closest-hit and any-hit ray queries.

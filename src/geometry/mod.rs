@@ -9,7 +9,7 @@ mod triangle;
 pub use aabb::Aabb;
 pub use glam::Vec3;
 pub use ray::{Hit, Ray};
-pub(crate) use triangle::dominant_axis;
+pub(crate) use triangle::axis_permutation;
 pub use triangle::{PreparedRay, Triangle, TriangleHit};
 
 /// One of the three coordinate axes.

@@ -149,7 +149,7 @@ pub struct TriangleHit {
 /// The axis of the largest component of `d` (the first of equal ones), the `kz` of
 /// [`PreparedRay`].
 #[inline(always)]
-pub(crate) fn dominant_axis(d: Vec3) -> usize {
+fn dominant_axis(d: Vec3) -> usize {
     let m = d.abs();
     if m.x >= m.y && m.x >= m.z {
         0
@@ -158,6 +158,16 @@ pub(crate) fn dominant_axis(d: Vec3) -> usize {
     } else {
         2
     }
+}
+
+/// The axis permutation `[kx, ky, kz]` of [`PreparedRay`] for direction `d`: `kz` is the
+/// dominant axis, and `kx`, `ky` are swapped when `d` points down `kz`, which keeps the winding of
+/// the projected triangle independent of the direction's sign.
+#[inline(always)]
+pub(crate) fn axis_permutation(d: Vec3) -> [usize; 3] {
+    let kz = dominant_axis(d);
+    let (kx, ky) = ((kz + 1) % 3, (kz + 2) % 3);
+    if d[kz] < 0.0 { [ky, kx, kz] } else { [kx, ky, kz] }
 }
 
 /// A ray prepared for the watertight ray/triangle test of Woop, Benthin and Wald (JCGT 2013).
@@ -191,13 +201,7 @@ impl PreparedRay {
     #[inline]
     pub fn new(ray: &Ray) -> PreparedRay {
         let d = ray.direction;
-        let kz = dominant_axis(d);
-        let mut kx = (kz + 1) % 3;
-        let mut ky = (kx + 1) % 3;
-        // Keep the winding of the projected triangle independent of the direction's sign.
-        if d[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
+        let [kx, ky, kz] = axis_permutation(d);
         PreparedRay { origin: ray.origin, kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
     }
 

@@ -16,7 +16,7 @@
 
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node};
-use crate::geometry::{Hit, Ray, Triangle, dominant_axis};
+use crate::geometry::{Hit, Ray, Triangle, axis_permutation};
 use glam::{BVec4A, Vec4};
 
 /// Rays per packet: the lanes of one SSE register.
@@ -118,7 +118,7 @@ impl Lanes {
         // No zero or subnormal component, so that every reciprocal is finite.
         let normal = |d: Vec4| d.abs().cmpge(Vec4::splat(f32::MIN_POSITIVE));
         let (mx, my, mz) = (dx.abs(), dy.abs(), dz.abs());
-        // The dominant axis as `dominant_axis` picks it, lane by lane.
+        // The dominant axis as `PreparedRay` picks it, lane by lane.
         let x_major = mx.cmpge(my) & mx.cmpge(mz);
         let y_major = !x_major & my.cmpge(mz);
         let z_major = !x_major & !y_major;
@@ -161,33 +161,28 @@ impl KdTree {
     /// assert_eq!(hits, rays.map(|r| tree.intersect(&r)));
     /// ```
     pub fn intersect_packet(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
-        let lanes = Lanes::gather(rays);
-        if lanes.is_coherent(self.scene_scale) {
-            self.traverse_packet::<false>(rays, &lanes)
-        } else {
-            rays.each_ref().map(|r| self.intersect(r))
-        }
+        self.packet::<false>(rays)
     }
 
     /// [`KdTree::occluded`] for four rays, traced as one packet when they are coherent; each
     /// ray stops at its first hit.
     pub fn occluded_packet(&self, rays: &[Ray; PACKET_SIZE]) -> [bool; PACKET_SIZE] {
-        let lanes = Lanes::gather(rays);
-        if lanes.is_coherent(self.scene_scale) {
-            self.traverse_packet::<true>(rays, &lanes).map(|h| h.is_some())
-        } else {
-            rays.each_ref().map(|r| self.occluded(r))
-        }
+        self.packet::<true>(rays).map(|h| h.is_some())
     }
 
     /// [`KdTree::first_hit`] for four rays, traced as one packet when they are coherent: each
     /// ray's answer is the hit its any-hit traversal stops at.
     pub fn first_hit_packet(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
+        self.packet::<true>(rays)
+    }
+
+    /// One packet traversal when the rays are coherent, four single-ray ones otherwise.
+    fn packet<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
         let lanes = Lanes::gather(rays);
         if lanes.is_coherent(self.scene_scale) {
-            self.traverse_packet::<true>(rays, &lanes)
+            self.traverse_packet::<ANY_HIT>(rays, &lanes)
         } else {
-            rays.each_ref().map(|r| self.first_hit(r))
+            rays.each_ref().map(|r| self.trace_single::<ANY_HIT>(r))
         }
     }
 
@@ -225,7 +220,7 @@ impl KdTree {
                 Coherence::Packet => answers.copy_from_slice(&self.traverse_packet::<ANY_HIT>(group, &lanes)),
                 Coherence::Similar => {
                     for (a, r) in answers.iter_mut().zip(group) {
-                        *a = if ANY_HIT { self.first_hit(r) } else { self.intersect(r) };
+                        *a = self.trace_single::<ANY_HIT>(r);
                     }
                 }
                 Coherence::Scattered => others.extend(first..first + PACKET_SIZE),
@@ -366,13 +361,8 @@ impl KdTree {
         }
         // The watertight test's permutation and shear (every lane has the same dominant axis
         // and signs).
-        let kz = dominant_axis(rays[0].direction);
-        let mut kx = (kz + 1) % 3;
-        let mut ky = (kx + 1) % 3;
-        if rays[0].direction[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
         let first = rays[0].direction;
+        let [kx, ky, kz] = axis_permutation(first);
         let p = PacketRays {
             origin: lanes.origin,
             inv_dir,

@@ -114,20 +114,20 @@ impl KdTree {
     /// An invalid ray (see [`Ray::is_valid`]) is a miss.
     #[inline]
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
-        self.traverse::<false, _>(ray, &mut Silent)
+        self.trace_single::<false>(ray)
     }
 
     /// True when anything is hit with `ray.tmin <= t <= ray.tmax`; returns at the first hit.
     #[inline]
     pub fn occluded(&self, ray: &Ray) -> bool {
-        self.traverse::<true, _>(ray, &mut Silent).is_some()
+        self.trace_single::<true>(ray).is_some()
     }
 
     /// Some hit with `ray.tmin <= t <= ray.tmax`, the first the traversal finds (not necessarily
     /// the closest): what [`KdTree::occluded`] stops at, for callers that want to know which.
     #[inline]
     pub fn first_hit(&self, ray: &Ray) -> Option<Hit> {
-        self.traverse::<true, _>(ray, &mut Silent)
+        self.trace_single::<true>(ray)
     }
 
     /// [`KdTree::intersect`] that also counts triangle tests and records visited nodes.
@@ -142,6 +142,12 @@ impl KdTree {
         let mut stats = QueryStats::default();
         let hit = self.traverse::<true, _>(ray, &mut stats);
         (hit.is_some(), stats)
+    }
+
+    /// [`KdTree::first_hit`] with `ANY_HIT`, [`KdTree::intersect`] without.
+    #[inline(always)]
+    pub(super) fn trace_single<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
+        self.traverse::<ANY_HIT, _>(ray, &mut Silent)
     }
 
     /// The traversal loop. With `ANY_HIT` it returns the first hit found, otherwise the closest.

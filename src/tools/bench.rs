@@ -113,7 +113,8 @@ pub struct EngineRun {
     pub mrays_per_s: f64,
     /// kdray's Mrays/s for the same query divided by this engine's (above 1: kdray is faster).
     pub kdray_ratio: f64,
-    /// For closest-hit rows: kdray's single-ray path (no packets) divided by this engine's.
+    /// For closest-hit rows: kdray's single-ray path (one `intersect` call per ray, no packets
+    /// or interleaving) divided by this engine's.
     pub single_ray_ratio: Option<f64>,
     /// Rays whose answers were compared with kdray's.
     pub compared: usize,
