@@ -42,11 +42,6 @@ impl Event {
     }
 
     #[inline(always)]
-    fn position(self) -> f32 {
-        from_ordered_bits(self.position_bits())
-    }
-
-    #[inline(always)]
     fn kind(self) -> u64 {
         (self.0 >> Self::PRIM_BITS) & 3
     }
@@ -117,12 +112,16 @@ impl EventNode {
         let mut i = 0;
         while i < events.len() {
             let bits = events[i].position_bits();
-            let mut counts = [0usize; 3];
+            // Counted in registers: a counter array indexed by kind goes through memory, which
+            // made every event wait for the previous event's store.
+            let (mut ends, mut planars, mut starts) = (0usize, 0usize, 0usize);
             while i < events.len() && events[i].position_bits() == bits {
-                counts[events[i].kind() as usize] += 1;
+                let kind = events[i].kind();
+                ends += (kind == END) as usize;
+                planars += (kind == PLANAR) as usize;
+                starts += (kind == START) as usize;
                 i += 1;
             }
-            let (ends, planars, starts) = (counts[END as usize], counts[PLANAR as usize], counts[START as usize]);
             // Here `n_left` counts boxes starting below the plane, `n_right` boxes ending above it.
             n_right -= ends + planars;
             let position = from_ordered_bits(bits);
@@ -145,24 +144,6 @@ impl EventNode {
         }
         best
     }
-
-    /// Which child each reference goes to, from the events on the split axis.
-    fn classify(&self, split: &Split) -> Vec<Side> {
-        let mut side = vec![Side::Both; self.prims.len()];
-        let s = split.position;
-        for e in &self.events[split.axis] {
-            let p = e.position();
-            let target = match e.kind() {
-                END if p <= s => Side::Left,
-                START if p >= s => Side::Right,
-                PLANAR if p < s || (p == s && split.planar_left) => Side::Left,
-                PLANAR => Side::Right,
-                _ => continue,
-            };
-            side[e.prim()] = target;
-        }
-        side
-    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -170,6 +151,25 @@ enum Side {
     Left,
     Right,
     Both,
+}
+
+impl Side {
+    /// Which child a reference box goes to: the same rule the sweep counted with (a box ending
+    /// at the plane is left, one starting there right, a flat one in the plane goes where the
+    /// split put the planar references).
+    #[inline]
+    fn of(bounds: &Aabb, split: &Split) -> Side {
+        let (lo, hi, s) = (bounds.min[split.axis], bounds.max[split.axis], split.position);
+        if lo == hi {
+            if lo < s || (lo == s && split.planar_left) { Side::Left } else { Side::Right }
+        } else if hi <= s {
+            Side::Left
+        } else if lo >= s {
+            Side::Right
+        } else {
+            Side::Both
+        }
+    }
 }
 
 /// `f(axis)` for the three axes, in parallel for big nodes.
@@ -196,11 +196,19 @@ fn clip_into(triangle: &Triangle, prim: &Prim, cell: &Aabb) -> Prim {
     Prim { tri: prim.tri, bounds }
 }
 
-/// One child's references and, per old reference, its index there (`u32::MAX` if absent).
-struct ChildPrims {
-    prims: Vec<Prim>,
-    index: Vec<u32>,
+/// How a split hands a node's references to its two children.
+struct Partition {
+    left: Vec<Prim>,
+    right: Vec<Prim>,
+    /// Per reference of the parent, its index in the left and in the right child
+    /// ([`ABSENT`] where it does not go).
+    index: Vec<[u32; 2]>,
+    /// The parent's references that go to both children, clipped to each.
+    straddlers: Vec<usize>,
 }
+
+/// Index of a reference in a child it does not go to.
+const ABSENT: u32 = u32::MAX;
 
 impl NodeWork for EventNode {
     fn len(&self) -> usize {
@@ -221,35 +229,35 @@ impl NodeWork for EventNode {
             let empty = EventNode { prims: Vec::new(), events: [Vec::new(), Vec::new(), Vec::new()] };
             return if split.n_left == 0 { (empty, self) } else { (self, empty) };
         }
-        let side = self.classify(split);
         let n = self.prims.len();
-        let mut left = ChildPrims { prims: Vec::with_capacity(n / 2 + 1), index: vec![u32::MAX; n] };
-        let mut right = ChildPrims { prims: Vec::with_capacity(n / 2 + 1), index: vec![u32::MAX; n] };
-        let mut straddlers = Vec::new();
+        let mut part = Partition {
+            left: Vec::with_capacity(split.n_left),
+            right: Vec::with_capacity(split.n_right),
+            index: Vec::with_capacity(n),
+            straddlers: Vec::new(),
+        };
         for (i, p) in self.prims.iter().enumerate() {
-            if side[i] != Side::Right {
-                left.index[i] = left.prims.len() as u32;
-                left.prims.push(*p);
-            }
-            if side[i] != Side::Left {
-                right.index[i] = right.prims.len() as u32;
-                right.prims.push(*p);
-            }
-            if side[i] == Side::Both {
+            let side = Side::of(&p.bounds, split);
+            let (mut to_left, mut to_right) = (*p, *p);
+            if side == Side::Both {
                 let triangle = &builder.triangles[p.tri as usize];
-                let l = left.prims.len() - 1;
-                let r = right.prims.len() - 1;
-                left.prims[l] = clip_into(triangle, p, left_cell);
-                right.prims[r] = clip_into(triangle, p, right_cell);
-                straddlers.push(i);
+                to_left = clip_into(triangle, p, left_cell);
+                to_right = clip_into(triangle, p, right_cell);
+                part.straddlers.push(i);
             }
+            let mut index = [ABSENT; 2];
+            if side != Side::Right {
+                index[0] = part.left.len() as u32;
+                part.left.push(to_left);
+            }
+            if side != Side::Left {
+                index[1] = part.right.len() as u32;
+                part.right.push(to_right);
+            }
+            part.index.push(index);
         }
-        let child_events = map_axes(n, |axis| {
-            let (l, r) = split_events(&self.events[axis], &side, &left, &right, &straddlers, axis);
-            (l, r)
-        });
-        let [(lx, rx), (ly, ry), (lz, rz)] = child_events;
-        (EventNode { prims: left.prims, events: [lx, ly, lz] }, EventNode { prims: right.prims, events: [rx, ry, rz] })
+        let [(lx, rx), (ly, ry), (lz, rz)] = map_axes(n, |axis| split_events(&self.events[axis], &part, axis));
+        (EventNode { prims: part.left, events: [lx, ly, lz] }, EventNode { prims: part.right, events: [rx, ry, rz] })
     }
 
     fn triangles(&self) -> Vec<u32> {
@@ -260,53 +268,96 @@ impl NodeWork for EventNode {
 /// The sorted events of both children on one axis: one-sided references keep their events
 /// (renumbered, order unchanged); straddlers get fresh events from their clipped boxes,
 /// sorted and merged in.
-fn split_events(
-    events: &[Event],
-    side: &[Side],
-    left: &ChildPrims,
-    right: &ChildPrims,
-    straddlers: &[usize],
-    axis: Axis,
-) -> (Vec<Event>, Vec<Event>) {
-    let mut kept_left = Vec::with_capacity(left.prims.len() * 2);
-    let mut kept_right = Vec::with_capacity(right.prims.len() * 2);
+fn split_events(events: &[Event], part: &Partition, axis: Axis) -> (Vec<Event>, Vec<Event>) {
+    // Room for every event of each child (at most two per reference), so the straddlers' fresh
+    // events merge in place, plus the one slot the loop below may write past the last event.
+    let mut left = vec![Event(0); part.left.len() * 2 + 1];
+    let mut right = vec![Event(0); part.right.len() * 2 + 1];
+    let (mut n_left, mut n_right) = (0, 0);
     for &e in events {
-        let i = e.prim();
-        match side[i] {
-            Side::Left => kept_left.push(e.with_prim(left.index[i])),
-            Side::Right => kept_right.push(e.with_prim(right.index[i])),
-            Side::Both => {}
-        }
+        // Every event is written to both lists and kept only where its reference goes alone
+        // (straddlers get fresh events below): no unpredictable branch per event.
+        let [l, r] = part.index[e.prim()];
+        left[n_left] = e.with_prim(l);
+        n_left += (r == ABSENT) as usize;
+        right[n_right] = e.with_prim(r);
+        n_right += (l == ABSENT) as usize;
     }
-    let fresh = |child: &ChildPrims| {
-        let mut ev = Vec::with_capacity(straddlers.len() * 2);
-        for &i in straddlers {
-            let j = child.index[i];
-            push_events(&mut ev, &child.prims[j as usize].bounds, axis, j);
+    left.truncate(n_left);
+    right.truncate(n_right);
+    let mut fresh = Vec::with_capacity(part.straddlers.len() * 2);
+    for (kept, prims, side) in [(&mut left, &part.left, 0), (&mut right, &part.right, 1)] {
+        fresh.clear();
+        for &i in &part.straddlers {
+            let j = part.index[i][side];
+            push_events(&mut fresh, &prims[j as usize].bounds, axis, j);
         }
-        ev.sort_unstable();
-        ev
-    };
-    (merge(kept_left, fresh(left)), merge(kept_right, fresh(right)))
+        fresh.sort_unstable();
+        merge_into(kept, &fresh);
+    }
+    (left, right)
 }
 
-/// Merges two sorted event lists.
-fn merge(a: Vec<Event>, b: Vec<Event>) -> Vec<Event> {
-    if b.is_empty() {
-        return a;
+/// Merges the sorted `fresh` events into the sorted `kept` ones in place, from the back, so
+/// the kept events (most of them) are moved at most once and no second list is allocated.
+fn merge_into(kept: &mut Vec<Event>, fresh: &[Event]) {
+    if fresh.is_empty() {
+        return;
     }
-    let mut out = Vec::with_capacity(a.len() + b.len());
-    let (mut i, mut j) = (0, 0);
-    while i < a.len() && j < b.len() {
-        if a[i] <= b[j] {
-            out.push(a[i]);
-            i += 1;
+    let (mut i, mut j) = (kept.len(), fresh.len());
+    kept.resize(i + j, Event(0));
+    let mut w = kept.len();
+    while j > 0 {
+        w -= 1;
+        if i > 0 && kept[i - 1] > fresh[j - 1] {
+            i -= 1;
+            kept[w] = kept[i];
         } else {
-            out.push(b[j]);
-            j += 1;
+            j -= 1;
+            kept[w] = fresh[j];
         }
     }
-    out.extend_from_slice(&a[i..]);
-    out.extend_from_slice(&b[j..]);
-    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Vec3;
+    use crate::kdtree::build::sides;
+
+    #[test]
+    fn merge_into_equals_sorting_the_concatenation() {
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            seed >> 40
+        };
+        for (kept_len, fresh_len) in [(0, 0), (0, 3), (5, 0), (7, 7), (40, 3), (2, 30)] {
+            let mut kept: Vec<Event> = (0..kept_len).map(|_| Event(next() % 64)).collect();
+            let mut fresh: Vec<Event> = (0..fresh_len).map(|_| Event(next() % 64)).collect();
+            kept.sort_unstable();
+            fresh.sort_unstable();
+            let mut expected = [kept.clone(), fresh.clone()].concat();
+            expected.sort_unstable();
+            merge_into(&mut kept, &fresh);
+            assert_eq!(kept, expected, "kept {kept_len}, fresh {fresh_len}");
+        }
+    }
+
+    #[test]
+    fn sides_of_a_reference_follow_the_counting_rule() {
+        let at = |lo: f32, hi: f32| Aabb::new(Vec3::new(lo, 0.0, 0.0), Vec3::new(hi, 1.0, 1.0));
+        let split = |planar_left| Split { axis: 0, position: 1.0, cost: 0.0, planar_left, n_left: 1, n_right: 1 };
+        for (lo, hi) in [(0.0, 0.5), (0.0, 1.0), (0.5, 1.5), (1.0, 1.0), (1.0, 2.0), (1.5, 2.0), (0.5, 0.5), (2.0, 2.0)]
+        {
+            // With planar references on the left, the rule is the one every strategy shares.
+            let expected = match sides(lo, hi, 1.0) {
+                (true, false) => Side::Left,
+                (false, true) => Side::Right,
+                _ => Side::Both,
+            };
+            assert!(Side::of(&at(lo, hi), &split(true)) == expected, "box [{lo}, {hi}]");
+        }
+        assert!(Side::of(&at(1.0, 1.0), &split(false)) == Side::Right);
+    }
 }
