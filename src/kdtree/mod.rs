@@ -32,6 +32,7 @@ pub use traverse::QueryStats;
 use crate::geometry::{Aabb, Triangle};
 use crate::mesh::Mesh;
 use build::{Builder, EventNode, Prim, PrimList};
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// A kd-tree over the triangles of a mesh.
@@ -68,14 +69,14 @@ impl KdTree {
             panic!("invalid build configuration: {e}");
         }
         let start = Instant::now();
-        let triangles: Vec<Triangle> = mesh.triangles().collect();
+        let triangles: Vec<Triangle> = (0..mesh.triangle_count()).into_par_iter().map(|i| mesh.triangle(i)).collect();
         let prims: Vec<Prim> = triangles
-            .iter()
+            .par_iter()
             .enumerate()
             .filter(|(_, t)| !t.is_degenerate())
             .map(|(i, t)| Prim { tri: i as u32, bounds: t.bounds() })
             .collect();
-        let root_box = prims.iter().fold(Aabb::EMPTY, |b, p| b.union(&p.bounds));
+        let root_box = prims.par_iter().map(|p| p.bounds).reduce(|| Aabb::EMPTY, |a, b| a.union(&b));
         let builder = Builder::new(&triangles, config, prims.len());
         let out = match config.strategy {
             Strategy::Sah => builder.build(root_box, EventNode::new(prims)),
@@ -145,14 +146,14 @@ impl KdTree {
 /// of everything else. The layout rules still hold (a left child is the next node; a right child
 /// comes after its sibling's whole subtree), and the traversal recognizes such a child as empty
 /// from its index alone, without loading it: half of the empty-space cut-offs leave one.
-fn move_empty_right_leaves_last(nodes: Vec<Node>, bounds: Vec<Aabb>) -> (Vec<Node>, Vec<Aabb>, u32) {
+fn move_empty_right_leaves_last(mut nodes: Vec<Node>, mut bounds: Vec<Aabb>) -> (Vec<Node>, Vec<Aabb>, u32) {
     let mut moved = vec![false; nodes.len()];
     for n in nodes.iter().filter(|n| !n.is_leaf()) {
         let r = n.right_child() as usize;
         moved[r] = nodes[r].is_leaf() && nodes[r].count() == 0;
     }
-    let kept = moved.iter().filter(|&&m| !m).count() as u32;
-    let (mut next_kept, mut next_moved) = (0u32, kept);
+    let kept = moved.iter().filter(|&&m| !m).count();
+    let (mut next_kept, mut next_moved) = (0u32, kept as u32);
     let new_index: Vec<u32> = moved
         .iter()
         .map(|&m| {
@@ -161,18 +162,26 @@ fn move_empty_right_leaves_last(nodes: Vec<Node>, bounds: Vec<Aabb>) -> (Vec<Nod
             *slot - 1
         })
         .collect();
-    // One array at a time, so that at most one old and one new array are alive together.
-    let mut new_nodes = vec![Node::leaf(0, 0); nodes.len()];
-    for (n, &j) in nodes.iter().zip(&new_index) {
-        new_nodes[j as usize] =
-            if n.is_leaf() { *n } else { Node::internal(n.axis(), n.split(), new_index[n.right_child() as usize]) };
+    // In place, front to back: a kept node only moves towards the front, onto a node already
+    // read, so no second pair of arrays (and no fresh memory to fault in) is needed. The moved
+    // leaves are all empty; only their first-index fields are set aside.
+    let mut moved_firsts = Vec::with_capacity(nodes.len() - kept);
+    for i in 0..nodes.len() {
+        let n = nodes[i];
+        if moved[i] {
+            debug_assert!(bounds[i].is_empty(), "an empty leaf has empty bounds");
+            moved_firsts.push(n.first());
+            continue;
+        }
+        let j = new_index[i] as usize;
+        nodes[j] =
+            if n.is_leaf() { n } else { Node::internal(n.axis(), n.split(), new_index[n.right_child() as usize]) };
+        bounds[j] = bounds[i];
     }
-    drop(nodes);
-    let mut new_bounds = vec![Aabb::EMPTY; bounds.len()];
-    for (b, &j) in bounds.iter().zip(&new_index) {
-        new_bounds[j as usize] = *b;
+    for (k, first) in moved_firsts.into_iter().enumerate() {
+        nodes[kept + k] = Node::leaf(first, 0);
+        bounds[kept + k] = Aabb::EMPTY;
     }
-    drop(bounds);
-    let tail = if kept as usize == new_nodes.len() { u32::MAX } else { kept };
-    (new_nodes, new_bounds, tail)
+    let tail = if kept == nodes.len() { u32::MAX } else { kept as u32 };
+    (nodes, bounds, tail)
 }
