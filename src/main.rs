@@ -19,8 +19,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-/// Counts heap bytes so that `bench-build` can report peak build memory. The cost, two relaxed
-/// atomic additions per allocation, is noise for every command.
+/// Counts heap bytes while `bench-build` measures a build's peak memory; at any other time an
+/// allocation costs one relaxed load more than the system allocator's.
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator::new();
 

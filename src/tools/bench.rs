@@ -574,22 +574,16 @@ fn kdray_build_row(
     threads: usize,
     memory: Option<&CountingAllocator>,
 ) -> BuildRow {
-    let measured_build = || match memory {
-        Some(m) => {
-            let (tree, peak) = m.measure(|| KdTree::build(mesh, config));
-            (tree, Some(peak))
-        }
-        None => (KdTree::build(mesh, config), None),
-    };
-    // Keep the fastest build, but the largest peak: memory does not get luckier.
-    let (mut tree, mut peak) = measured_build();
+    // The fastest of the timed builds; the peak comes from one more build, since counting
+    // allocations slows a parallel build down (see `CountingAllocator`).
+    let mut tree = KdTree::build(mesh, config);
     for _ in 1..repeat {
-        let (again, again_peak) = measured_build();
-        peak = peak.max(again_peak);
+        let again = KdTree::build(mesh, config);
         if again.build_seconds() < tree.build_seconds() {
             tree = again;
         }
     }
+    let peak = memory.map(|m| m.measure(|| KdTree::build(mesh, config)).1);
     let stats = tree.stats();
     let n = mesh.triangle_count();
     BuildRow {

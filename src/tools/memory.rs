@@ -14,61 +14,68 @@
 //! ```
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicIsize, Ordering};
 
-/// [`System`] with atomic counters of the bytes currently allocated and the most ever
-/// allocated at once since the last [`CountingAllocator::reset_peak`].
+/// [`System`] with atomic counters of the heap bytes allocated while a
+/// [`CountingAllocator::measure`] runs, and the most allocated at once.
 ///
-/// Counting costs two atomic operations per allocation, which is noise next to a build's
-/// own work. `Relaxed` ordering is enough: the counters are statistics, not synchronization.
+/// Outside a measurement an allocation costs one relaxed load more than [`System`]'s. Counting
+/// itself is not free: with two threads allocating, the shared counters' cache line bounces
+/// between the cores (measured 15-25% on the dragon's build), which is why only measurements
+/// count. `Relaxed` ordering is enough: the counters are statistics, not synchronization.
 #[derive(Debug)]
 pub struct CountingAllocator {
-    current: AtomicUsize,
-    peak: AtomicUsize,
+    counting: AtomicBool,
+    current: AtomicIsize,
+    peak: AtomicIsize,
 }
 
 impl CountingAllocator {
-    /// A counter at zero.
+    /// A counter that is not counting.
     pub const fn new() -> CountingAllocator {
-        CountingAllocator { current: AtomicUsize::new(0), peak: AtomicUsize::new(0) }
+        CountingAllocator { counting: AtomicBool::new(false), current: AtomicIsize::new(0), peak: AtomicIsize::new(0) }
     }
 
-    /// Bytes allocated right now.
-    pub fn current(&self) -> usize {
+    /// Bytes allocated minus bytes freed since the current (or last) measurement started;
+    /// negative when it freed more than it allocated.
+    pub fn current(&self) -> isize {
         self.current.load(Ordering::Relaxed)
     }
 
-    /// Most bytes allocated at once since the last reset.
+    /// Most of [`CountingAllocator::current`] at any moment of the current (or last) measurement.
     pub fn peak(&self) -> usize {
-        self.peak.load(Ordering::Relaxed)
+        self.peak.load(Ordering::Relaxed).max(0) as usize
     }
 
-    /// Starts a new peak measurement from what is allocated now.
-    pub fn reset_peak(&self) {
-        self.peak.store(self.current(), Ordering::Relaxed);
-    }
-
-    /// Runs `f` and returns its result with the peak bytes it added on top of what was
-    /// allocated when it started (peak minus baseline).
+    /// Runs `f`, counting, and returns its result with the most bytes it had allocated on top
+    /// of what was allocated when it started.
     ///
     /// Allocations by other threads during `f` count too; rayon workers started by `f` are
-    /// exactly what should count, so run nothing else meanwhile.
+    /// exactly what should count, so run nothing else meanwhile (and no other measurement).
     pub fn measure<T>(&self, f: impl FnOnce() -> T) -> (T, usize) {
-        self.reset_peak();
-        let baseline = self.current();
+        self.current.store(0, Ordering::Relaxed);
+        self.peak.store(0, Ordering::Relaxed);
+        self.counting.store(true, Ordering::Relaxed);
         let value = f();
-        (value, self.peak().saturating_sub(baseline))
+        self.counting.store(false, Ordering::Relaxed);
+        (value, self.peak())
     }
 
-    /// Books `bytes` more as allocated and raises the peak if needed.
+    /// Books `bytes` more as allocated and raises the peak if needed, while measuring.
+    #[inline]
     fn record_alloc(&self, bytes: usize) {
-        let now = self.current.fetch_add(bytes, Ordering::Relaxed) + bytes;
-        self.peak.fetch_max(now, Ordering::Relaxed);
+        if self.counting.load(Ordering::Relaxed) {
+            let now = self.current.fetch_add(bytes as isize, Ordering::Relaxed) + bytes as isize;
+            self.peak.fetch_max(now, Ordering::Relaxed);
+        }
     }
 
-    /// Books `bytes` as freed.
+    /// Books `bytes` as freed, while measuring.
+    #[inline]
     fn record_free(&self, bytes: usize) {
-        self.current.fetch_sub(bytes, Ordering::Relaxed);
+        if self.counting.load(Ordering::Relaxed) {
+            self.current.fetch_sub(bytes as isize, Ordering::Relaxed);
+        }
     }
 }
 
@@ -125,29 +132,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn peak_follows_the_high_water_mark() {
-        let c = CountingAllocator::new();
-        c.record_alloc(100);
-        c.record_alloc(50);
-        c.record_free(120);
-        assert_eq!((c.current(), c.peak()), (30, 150));
-        c.reset_peak();
-        assert_eq!(c.peak(), 30);
-        c.record_alloc(10);
-        assert_eq!(c.peak(), 40);
-    }
-
-    #[test]
-    fn measure_reports_peak_above_baseline() {
+    fn only_measurements_count() {
         let c = CountingAllocator::new();
         c.record_alloc(1000);
+        assert_eq!((c.current(), c.peak()), (0, 0), "not measuring");
         let (v, peak) = c.measure(|| {
-            c.record_alloc(300);
-            c.record_free(300);
+            c.record_alloc(100);
+            c.record_alloc(50);
+            c.record_free(120);
+            assert_eq!(c.current(), 30);
             c.record_alloc(20);
             7
         });
-        assert_eq!((v, peak, c.current()), (7, 300, 1020));
+        assert_eq!((v, peak, c.current()), (7, 150, 50));
+        c.record_alloc(5000);
+        assert_eq!(c.peak(), 150, "counting stopped with the measurement");
+    }
+
+    #[test]
+    fn freeing_older_memory_counts_against_the_measurement() {
+        let c = CountingAllocator::new();
+        let ((), peak) = c.measure(|| {
+            c.record_free(300);
+            c.record_alloc(200);
+        });
+        assert_eq!((peak, c.current()), (0, -100));
     }
 
     #[test]
@@ -155,7 +164,7 @@ mod tests {
         let c = CountingAllocator::new();
         let layout = Layout::from_size_align(64, 8).unwrap();
         // SAFETY: the layout has non-zero size; the block is used and freed with matching layouts.
-        unsafe {
+        let ((), peak) = c.measure(|| unsafe {
             let p = c.alloc(layout);
             assert!(!p.is_null());
             p.write_bytes(0xAB, 64);
@@ -169,7 +178,7 @@ mod tests {
             let z = c.alloc_zeroed(layout);
             assert_eq!(*z.add(10), 0);
             c.dealloc(z, layout);
-        }
-        assert_eq!((c.current(), c.peak()), (0, 256));
+        });
+        assert_eq!((c.current(), peak), (0, 256));
     }
 }
