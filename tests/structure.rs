@@ -126,6 +126,21 @@ fn soup(count: usize, seed: u64) -> Mesh {
 }
 
 #[test]
+fn bunny_tree_built_in_parallel_parts_is_identical_for_any_thread_count() {
+    // 69,451 triangles: the top levels are built as parallel parts and assembled at the end.
+    let mesh = Mesh::load(common::asset("bunny.ply")).unwrap();
+    let config = BuildConfig::default();
+    let build_with = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| KdTree::build(&mesh, &config))
+    };
+    let one = build_with(1);
+    common::check_structure(&one, &mesh, &config).unwrap();
+    let two = build_with(2);
+    assert!(one.nodes() == two.nodes() && one.bounds() == two.bounds() && one.indices() == two.indices());
+}
+
+#[test]
 fn tree_is_identical_for_any_thread_count() {
     let mesh = soup(12_000, 99);
     for strategy in ALL_STRATEGIES {
