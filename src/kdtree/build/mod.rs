@@ -71,17 +71,6 @@ pub(crate) struct Subtree {
     pub indices: Vec<u32>,
 }
 
-impl Subtree {
-    /// Appends `other`, moving its child and index references past what is already here.
-    fn append(&mut self, other: Subtree) {
-        let node_offset = self.nodes.len() as u32;
-        let index_offset = self.indices.len() as u32;
-        self.nodes.extend(other.nodes.into_iter().map(|n| n.relocated(node_offset, index_offset)));
-        self.bounds.extend(other.bounds);
-        self.indices.extend(other.indices);
-    }
-}
-
 /// A tree built in parts: the nodes built in parallel keep their two children's arrays apart
 /// until the whole tree is done, so that every node is copied into place once, at the end,
 /// rather than once per parallel level above it (which took 10-14% of the dragon's build).
@@ -105,26 +94,63 @@ impl Part {
         }
     }
 
-    /// Appends the part, depth first, to `out` and returns the bounds of its root.
-    fn write_into(self, out: &mut Subtree) -> Aabb {
+    /// The whole tree, depth first, copied out of its parts one array at a time (nodes, then
+    /// bounds, then indices), each part's array freed as soon as it is copied: only one output
+    /// array is filled on top of the parts at any time, which keeps the build's peak memory down.
+    fn assemble(mut self) -> Subtree {
+        let (node_count, index_count) = (self.node_count(), self.index_count());
+        let mut nodes = Vec::with_capacity(node_count);
+        self.take_nodes(&mut nodes, &mut 0);
+        let mut bounds = Vec::with_capacity(node_count);
+        self.take_bounds(&mut bounds);
+        let mut indices = Vec::with_capacity(index_count);
+        self.take_indices(&mut indices);
+        Subtree { nodes, bounds, indices }
+    }
+
+    /// Appends the part's nodes to `out`, child and index references moved past what is
+    /// already there (`index_offset`: the indices of the parts before this one).
+    fn take_nodes(&mut self, out: &mut Vec<Node>, index_offset: &mut u32) {
+        match self {
+            Part::Whole(s) => {
+                let node_offset = out.len() as u32;
+                out.extend(std::mem::take(&mut s.nodes).into_iter().map(|n| n.relocated(node_offset, *index_offset)));
+                *index_offset += s.indices.len() as u32;
+            }
+            Part::Split { axis, position, children } => {
+                let me = out.len();
+                out.push(Node::leaf(0, 0)); // placeholder until the right child's index is known
+                children[0].take_nodes(out, index_offset);
+                let right_index = out.len() as u32;
+                children[1].take_nodes(out, index_offset);
+                out[me] = Node::internal(*axis, *position, right_index);
+            }
+        }
+    }
+
+    /// Appends the part's node bounds to `out` and returns the bounds of its root.
+    fn take_bounds(&mut self, out: &mut Vec<Aabb>) -> Aabb {
         match self {
             Part::Whole(s) => {
                 let root_bounds = s.bounds[0];
-                out.append(s);
+                out.extend(std::mem::take(&mut s.bounds));
                 root_bounds
             }
-            Part::Split { axis, position, children } => {
-                let me = out.nodes.len();
-                out.nodes.push(Node::leaf(0, 0)); // placeholder until the right child's index is known
-                out.bounds.push(Aabb::EMPTY);
-                let [left, right] = *children;
-                let left_bounds = left.write_into(out);
-                let right_index = out.nodes.len();
-                let bounds = left_bounds.union(&right.write_into(out));
-                out.nodes[me] = Node::internal(axis, position, right_index as u32);
-                out.bounds[me] = bounds;
+            Part::Split { children, .. } => {
+                let me = out.len();
+                out.push(Aabb::EMPTY);
+                let bounds = children[0].take_bounds(out).union(&children[1].take_bounds(out));
+                out[me] = bounds;
                 bounds
             }
+        }
+    }
+
+    /// Appends the part's primitive indices to `out`.
+    fn take_indices(&mut self, out: &mut Vec<u32>) {
+        match self {
+            Part::Whole(s) => out.extend(std::mem::take(&mut s.indices)),
+            Part::Split { children, .. } => children.iter_mut().for_each(|c| c.take_indices(out)),
         }
     }
 }
@@ -148,14 +174,7 @@ impl<'a> Builder<'a> {
 
     /// Builds the whole tree over `work` inside `cell`.
     pub fn build<W: NodeWork>(&self, cell: Aabb, work: W) -> Subtree {
-        let part = self.part(cell, work, 0);
-        let mut out = Subtree {
-            nodes: Vec::with_capacity(part.node_count()),
-            bounds: Vec::with_capacity(part.node_count()),
-            indices: Vec::with_capacity(part.index_count()),
-        };
-        part.write_into(&mut out);
-        out
+        self.part(cell, work, 0).assemble()
     }
 
     /// The subtree of a node: its two children built in parallel, each as a part of its own,
