@@ -2,7 +2,7 @@
 //! and adversarial meshes and rays.
 
 use kdray::brute::BruteForce;
-use kdray::geometry::{PreparedRay, Ray, Triangle, Vec3};
+use kdray::geometry::{Hit, PreparedRay, Ray, Triangle, Vec3};
 use kdray::kdtree::{BuildConfig, KdTree, PACKET_SIZE, Strategy as SplitStrategy};
 use kdray::mesh::Mesh;
 use kdray::query::Intersector;
@@ -123,16 +123,16 @@ fn assert_agrees(tree: &KdTree, oracle: &BruteForce, ray: &Ray) -> Result<(), Te
 }
 
 /// The plain definition of the closest hit: the scalar test on every non-degenerate triangle.
-fn naive_closest(mesh: &Mesh, ray: &Ray) -> Option<kdray::geometry::Hit> {
+fn naive_closest(mesh: &Mesh, ray: &Ray) -> Option<Hit> {
     if !ray.is_valid() {
         return None;
     }
     let prepared = PreparedRay::new(ray);
-    let mut best: Option<kdray::geometry::Hit> = None;
+    let mut best: Option<Hit> = None;
     for (i, t) in mesh.triangles().enumerate().filter(|(_, t)| !t.is_degenerate()) {
         if let Some(h) = prepared.intersect(&t, ray.tmin, best.map_or(ray.tmax, |b| b.t)) {
-            if kdray::geometry::Hit::beats(h.t, i as u32, &best) {
-                best = Some(kdray::geometry::Hit { triangle: i as u32, t: h.t, u: h.u, v: h.v });
+            if Hit::beats(h.t, i as u32, &best) {
+                best = Some(Hit { triangle: i as u32, t: h.t, u: h.u, v: h.v });
             }
         }
     }

@@ -125,18 +125,20 @@ fn soup(count: usize, seed: u64) -> Mesh {
     Mesh::from_triangles(&tris).unwrap()
 }
 
+/// The tree of `mesh` built on a pool of `threads` threads.
+fn build_with_threads(mesh: &Mesh, config: &BuildConfig, threads: usize) -> KdTree {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| KdTree::build(mesh, config))
+}
+
 #[test]
 fn bunny_tree_built_in_parallel_parts_is_identical_for_any_thread_count() {
     // 69,451 triangles: the top levels are built as parallel parts and assembled at the end.
     let mesh = Mesh::load(common::asset("bunny.ply")).unwrap();
     let config = BuildConfig::default();
-    let build_with = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| KdTree::build(&mesh, &config))
-    };
-    let one = build_with(1);
-    common::check_structure(&one, &mesh, &config).unwrap();
-    let two = build_with(2);
+    let one = build_with_threads(&mesh, &config, 1);
+    check_structure(&one, &mesh, &config).unwrap();
+    let two = build_with_threads(&mesh, &config, 2);
     assert!(one.nodes() == two.nodes() && one.bounds() == two.bounds() && one.indices() == two.indices());
 }
 
@@ -145,13 +147,9 @@ fn tree_is_identical_for_any_thread_count() {
     let mesh = soup(12_000, 99);
     for strategy in ALL_STRATEGIES {
         let config = BuildConfig { strategy, ..BuildConfig::default() };
-        let build_with = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            pool.install(|| KdTree::build(&mesh, &config))
-        };
-        let one = build_with(1);
+        let one = build_with_threads(&mesh, &config, 1);
         for threads in [2, 3] {
-            let other = build_with(threads);
+            let other = build_with_threads(&mesh, &config, threads);
             assert!(one.nodes() == other.nodes(), "{strategy}: nodes differ with {threads} threads");
             assert!(one.bounds() == other.bounds(), "{strategy}: bounds differ with {threads} threads");
             assert!(one.indices() == other.indices(), "{strategy}: indices differ with {threads} threads");

@@ -9,7 +9,7 @@
 //! triangle), and their few new events are sorted and merged in. Sorting happens once at the
 //! root, so the whole build is O(N log N). `docs/build.md` explains the details.
 
-use super::{Builder, NodeWork, Prim, Split};
+use super::{Builder, NodeWork, Prim, Split, sides};
 use crate::geometry::{AXES, Aabb, Axis, Triangle};
 use rayon::prelude::*;
 
@@ -154,20 +154,19 @@ enum Side {
 }
 
 impl Side {
-    /// Which child a reference box goes to: the same rule the sweep counted with (a box ending
-    /// at the plane is left, one starting there right, a flat one in the plane goes where the
-    /// split put the planar references).
+    /// Which child a reference box goes to: the rule every strategy counts with ([`sides`]),
+    /// except that a box flat in the plane goes right when the split put planar references
+    /// there.
     #[inline]
     fn of(bounds: &Aabb, split: &Split) -> Side {
         let (lo, hi, s) = (bounds.min[split.axis], bounds.max[split.axis], split.position);
-        if lo == hi {
-            if lo < s || (lo == s && split.planar_left) { Side::Left } else { Side::Right }
-        } else if hi <= s {
-            Side::Left
-        } else if lo >= s {
-            Side::Right
-        } else {
-            Side::Both
+        if lo == s && hi == s && !split.planar_left {
+            return Side::Right;
+        }
+        match sides(lo, hi, s) {
+            (true, false) => Side::Left,
+            (false, true) => Side::Right,
+            _ => Side::Both,
         }
     }
 }
@@ -276,7 +275,9 @@ fn split_events(events: &[Event], part: &Partition, axis: Axis) -> (Vec<Event>, 
     let (mut n_left, mut n_right) = (0, 0);
     for &e in events {
         // Every event is written to both lists and kept only where its reference goes alone
-        // (straddlers get fresh events below): no unpredictable branch per event.
+        // (straddlers get fresh events below): no unpredictable branch per event. A write that
+        // is not kept (renumbered with `ABSENT`, so meaningless) is overwritten by the next
+        // one or cut off by the truncation below.
         let [l, r] = part.index[e.prim()];
         left[n_left] = e.with_prim(l);
         n_left += (r == ABSENT) as usize;
@@ -323,7 +324,6 @@ fn merge_into(kept: &mut Vec<Event>, fresh: &[Event]) {
 mod tests {
     use super::*;
     use crate::geometry::Vec3;
-    use crate::kdtree::build::sides;
 
     #[test]
     fn merge_into_equals_sorting_the_concatenation() {
