@@ -10,6 +10,7 @@ pub use aabb::Aabb;
 pub use glam::Vec3;
 pub use ray::{Hit, Ray};
 pub(crate) use triangle::axis_permutation;
+pub(crate) use triangle::{DET_ERROR, intersect_in_f64};
 pub use triangle::{PreparedRay, Triangle, TriangleHit};
 
 /// One of the three coordinate axes.

@@ -188,6 +188,7 @@ pub(crate) fn axis_permutation(d: Vec3) -> [usize; 3] {
 #[derive(Clone, Copy, Debug)]
 pub struct PreparedRay {
     origin: Vec3,
+    direction: Vec3,
     kx: usize,
     ky: usize,
     kz: usize,
@@ -202,7 +203,16 @@ impl PreparedRay {
     pub fn new(ray: &Ray) -> PreparedRay {
         let d = ray.direction;
         let [kx, ky, kz] = axis_permutation(d);
-        PreparedRay { origin: ray.origin, kx, ky, kz, sx: d[kx] / d[kz], sy: d[ky] / d[kz], sz: 1.0 / d[kz] }
+        PreparedRay {
+            origin: ray.origin,
+            direction: d,
+            kx,
+            ky,
+            kz,
+            sx: d[kx] / d[kz],
+            sy: d[ky] / d[kz],
+            sz: 1.0 / d[kz],
+        }
     }
 
     /// The axis permutation `(kx, ky, kz)`: `kz` is the direction's dominant axis.
@@ -219,9 +229,11 @@ impl PreparedRay {
 
     /// Intersects the ray with `tri`, accepting hits with `tmin <= t <= tmax`.
     ///
-    /// A zero determinant (ray in the triangle's plane) is a miss. Degenerate triangles may
-    /// round to a tiny non-zero determinant, so the engines leave them out altogether
-    /// (see [`Triangle::is_degenerate`]).
+    /// A zero determinant (ray in the triangle's plane) is a miss. Zero-area triangles are
+    /// left out by the engines altogether (see [`Triangle::is_degenerate`]). A triangle that
+    /// passes the f32 sign test with a determinant within the f32 rounding error (a sliver, or a
+    /// triangle tiny for its distance from the origin) is decided again in f64 (see
+    /// [`undecided_in_f32`]), so that a reported hit lies on the triangle.
     #[inline(always)]
     pub fn intersect(&self, tri: &Triangle, tmin: f32, tmax: f32) -> Option<TriangleHit> {
         let (kx, ky, kz) = (self.kx, self.ky, self.kz);
@@ -246,13 +258,28 @@ impl PreparedRay {
         if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
             return None;
         }
+        self.hit_at(tri, [a, b, c], [ax, ay, bx, by, cx, cy], [u, v, w], tmin, tmax)
+    }
+
+    /// The rest of [`PreparedRay::intersect`] once the origin is inside the triangle's
+    /// projection (or on its edge): the distance, the range check and the barycentrics. Out of
+    /// line: few tests get this far, and the traversal loops that inline the test stay small.
+    #[inline(never)]
+    fn hit_at(
+        &self,
+        tri: &Triangle,
+        rel: [Vec3; 3],
+        sheared: [f32; 6],
+        [u, v, w]: [f32; 3],
+        tmin: f32,
+        tmax: f32,
+    ) -> Option<TriangleHit> {
         let det = u + v + w;
-        if det == 0.0 {
-            return None;
+        if undecided_in_f32(det, rel, sheared) {
+            return intersect_in_f64(self.origin, self.direction, [self.kx, self.ky, self.kz], tri, tmin, tmax);
         }
-        let az = self.sz * a[kz];
-        let bz = self.sz * b[kz];
-        let cz = self.sz * c[kz];
+        let kz = self.kz;
+        let (az, bz, cz) = (self.sz * rel[0][kz], self.sz * rel[1][kz], self.sz * rel[2][kz]);
         let t = (u * az + v * bz + w * cz) / det;
         // Written so that a NaN t fails the test; a t that overflowed is no hit either.
         if !(t >= tmin && t <= tmax && t.abs() < f32::INFINITY) {
@@ -261,6 +288,62 @@ impl PreparedRay {
         let inv = 1.0 / det;
         Some(TriangleHit { t, u: v * inv, v: w * inv })
     }
+}
+
+/// Bound on the rounding error of the f32 determinant, as a multiple of `EPSILON * S * P`
+/// (`S` the largest vertex coordinate relative to the origin, `P` the largest sheared 2-D
+/// coordinate): each sheared coordinate is off by at most ~5 `EPSILON * S`, each edge function
+/// by ~28 `EPSILON * S * P`, their sum by ~110. Rounded up for margin.
+pub(crate) const DET_ERROR: f32 = 128.0 * f32::EPSILON;
+
+/// True when the f32 test's determinant `det` may be wrong in sign or hugely off in size: it
+/// is no larger than the rounding error its edge functions can carry. This happens for slivers
+/// thinner than the f32 spacing at their distance from the origin; the distance computed from
+/// such a determinant can land far from the triangle, where no tree cell holding the
+/// triangle sees it. `rel` are the vertices relative to the origin, `sheared` their 2-D
+/// coordinates. The packet test computes the same thing lane by lane with the same operations.
+#[inline(always)]
+pub(crate) fn undecided_in_f32(det: f32, rel: [Vec3; 3], sheared: [f32; 6]) -> bool {
+    let s = rel[0].abs().max(rel[1].abs()).max(rel[2].abs()).max_element();
+    let p = sheared.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    det.abs() <= DET_ERROR * s * p || det.is_nan()
+}
+
+/// The watertight test redone in f64 from the f32 inputs (origin, direction and vertices, the
+/// axis permutation of the f32 test), for a triangle [`undecided_in_f32`] flags: rare, and then
+/// exact enough that a hit is a point of the triangle. Shared by the single-ray and the packet
+/// tests, so both answer bit for bit alike.
+#[cold]
+#[inline(never)]
+pub(crate) fn intersect_in_f64(
+    origin: Vec3,
+    direction: Vec3,
+    [kx, ky, kz]: [usize; 3],
+    tri: &Triangle,
+    tmin: f32,
+    tmax: f32,
+) -> Option<TriangleHit> {
+    let d = direction.as_dvec3();
+    let (sx, sy, sz) = (d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]);
+    let rel = |p: Vec3| p.as_dvec3() - origin.as_dvec3();
+    let (a, b, c) = (rel(tri.a), rel(tri.b), rel(tri.c));
+    let sheared = |p: glam::DVec3| (p[kx] - sx * p[kz], p[ky] - sy * p[kz]);
+    let ((ax, ay), (bx, by), (cx, cy)) = (sheared(a), sheared(b), sheared(c));
+    let u = cx * by - cy * bx;
+    let v = ax * cy - ay * cx;
+    let w = bx * ay - by * ax;
+    if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
+        return None;
+    }
+    let det = u + v + w;
+    if det == 0.0 {
+        return None;
+    }
+    let t = ((u * a[kz] + v * b[kz] + w * c[kz]) * sz / det) as f32;
+    if !(t >= tmin && t <= tmax && t.abs() < f32::INFINITY) {
+        return None;
+    }
+    Some(TriangleHit { t, u: (v / det) as f32, v: (w / det) as f32 })
 }
 
 #[cfg(test)]
@@ -309,6 +392,29 @@ mod tests {
         let point = Triangle::new(Vec3::ONE, Vec3::ONE, Vec3::ONE);
         assert!(point.is_degenerate());
         assert!(!tri().is_degenerate());
+    }
+
+    #[test]
+    fn sliver_hits_are_points_of_the_sliver() {
+        // A sliver 5e-8 high and 3 long (its third corner within an f32 step of the middle of
+        // its long edge), and a ray that passes it at t = 1 just outside. The f32 edge functions
+        // carry more error than their sum, so the f32 test took it for a hit at t = 0.85, far
+        // from the sliver (found by the oracle property test).
+        let sliver = Triangle::new(
+            Vec3::new(-1.1808087, 1.5, -2.0),
+            Vec3::new(1.5, 1.3244221, -0.6390441),
+            Vec3::new(0.15959561, 1.4122111, -1.319522),
+        );
+        assert!(!sliver.is_degenerate());
+        let ray = Ray::new(Vec3::new(-1.0, 0.0, 0.13484639), Vec3::new(2.0411308, 1.3544755, -1.0068429));
+        assert_eq!(PreparedRay::new(&ray).intersect(&sliver, 0.0, f32::INFINITY), None);
+        // A sliver 2^-22 high that the ray does cross, half-way up: hit, at the right distance.
+        let h = 2.0f32.powi(-22);
+        let thin = Triangle::new(Vec3::ZERO, Vec3::X, Vec3::new(0.5, h, 0.0));
+        let ray = Ray::new(Vec3::new(0.5, h / 2.0, 1.0), Vec3::NEG_Z);
+        let hit = PreparedRay::new(&ray).intersect(&thin, 0.0, f32::INFINITY).unwrap();
+        assert_eq!(hit.t, 1.0);
+        assert!((hit.u - 0.25).abs() < 1e-6 && (hit.v - 0.5).abs() < 1e-6, "{hit:?}");
     }
 
     #[test]

@@ -16,7 +16,7 @@
 
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node};
-use crate::geometry::{Hit, Ray, Triangle, axis_permutation};
+use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, axis_permutation, intersect_in_f64};
 use glam::{BVec4A, Vec4};
 
 /// Rays per packet: the lanes of one SSE register.
@@ -45,6 +45,8 @@ const NO_ENTRY: PacketEntry = PacketEntry { node: 0, rays: BVec4A::FALSE, tmin: 
 struct PacketRays {
     /// Origins, one vector per axis.
     origin: [Vec4; 3],
+    /// Directions, one vector per axis (for the f64 triangle test).
+    direction: [Vec4; 3],
     /// Reciprocal directions, one vector per axis.
     inv_dir: [Vec4; 3],
     /// Error bound of each ray's computed distances (see the single-ray traversal).
@@ -365,6 +367,7 @@ impl KdTree {
         let [kx, ky, kz] = axis_permutation(first);
         let p = PacketRays {
             origin: lanes.origin,
+            direction: d,
             inv_dir,
             pad,
             permutation: [kx, ky, kz],
@@ -421,13 +424,54 @@ fn intersect4(p: &PacketRays, tri: &Triangle, active: BVec4A, tmax: Vec4) -> Lan
     let positive = u.cmpgt(Vec4::ZERO) | v.cmpgt(Vec4::ZERO) | w.cmpgt(Vec4::ZERO);
     let det = u + v + w;
     let t = (u * (sz * a_z) + v * (sz * b_z) + w * (sz * c_z)) / det;
-    let valid = active
-        & !(negative & positive)
-        & det.cmpne(Vec4::ZERO)
-        & t.cmpge(p.tmin)
-        & t.cmple(tmax)
-        & t.abs().cmplt(Vec4::INFINITY);
-    LaneHits { valid, t, det, v, w }
+    let inside = active & !(negative & positive);
+    let valid = inside & det.cmpne(Vec4::ZERO) & t.cmpge(p.tmin) & t.cmple(tmax) & t.abs().cmplt(Vec4::INFINITY);
+    let mut hits = LaneHits { valid, t, det, v, w };
+    if inside.any() {
+        redo_undecided_lanes(p, tri, inside, [ax, ay, bx, by, cx, cy], tmax, &mut hits);
+    }
+    hits
+}
+
+/// Lanes that passed the sign test with a determinant within its rounding error are decided
+/// again in f64, as `undecided_in_f32` and the single-ray test decide (the same operations, so
+/// the same lanes and answers). Out of line: the packet loop runs it only when a lane is inside.
+#[inline(never)]
+fn redo_undecided_lanes(
+    p: &PacketRays,
+    tri: &Triangle,
+    inside: BVec4A,
+    sheared: [Vec4; 6],
+    tmax: Vec4,
+    hits: &mut LaneHits,
+) {
+    let [kx, ky, kz] = p.permutation;
+    let rel = |v: glam::Vec3, k: usize| Vec4::splat(v[k]) - p.origin[k];
+    let max_abs = |x: Vec4, y: Vec4, z: Vec4| x.abs().max(y.abs()).max(z.abs());
+    let corner = |v: glam::Vec3| max_abs(rel(v, kx), rel(v, ky), rel(v, kz));
+    let s = corner(tri.a).max(corner(tri.b)).max(corner(tri.c));
+    let [ax, ay, bx, by, cx, cy] = sheared;
+    let largest = max_abs(ax, ay, bx).max(max_abs(by, cx, cy));
+    let undecided = inside & !hits.det.abs().cmpgt(Vec4::splat(DET_ERROR) * s * largest);
+    if !undecided.any() {
+        return;
+    }
+    let (mut t, mut det, mut v, mut w) = (hits.t.to_array(), hits.det.to_array(), hits.v.to_array(), hits.w.to_array());
+    let mut valid = hits.valid.bitmask();
+    let lane = |x: &[Vec4; 3], l: usize| glam::Vec3::new(x[0].to_array()[l], x[1].to_array()[l], x[2].to_array()[l]);
+    for l in set_lanes(undecided) {
+        let (tmin, tmax) = (p.tmin.to_array()[l], tmax.to_array()[l]);
+        let hit = intersect_in_f64(lane(&p.origin, l), lane(&p.direction, l), p.permutation, tri, tmin, tmax);
+        valid &= !(1 << l);
+        if let Some(h) = hit {
+            // det = 1 makes the caller's barycentrics `v / det`, `w / det` these exactly.
+            (t[l], det[l], v[l], w[l]) = (h.t, 1.0, h.u, h.v);
+            valid |= 1 << l;
+        }
+    }
+    (hits.t, hits.det, hits.v, hits.w) =
+        (Vec4::from_array(t), Vec4::from_array(det), Vec4::from_array(v), Vec4::from_array(w));
+    hits.valid = BVec4A::from_array(std::array::from_fn(|l| valid & (1 << l) != 0));
 }
 
 /// The indices of the set lanes of `mask`, lowest first.
