@@ -9,10 +9,19 @@ use kdray::tools::memory::CountingAllocator;
 use kdray::tools::rays::{RayKind, generate};
 use kdray::tools::raysfile::write_rays;
 use std::path::PathBuf;
+use std::sync::{Mutex, MutexGuard};
 
 // Installed here so that the build benchmark can measure peak memory, as in the binary.
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator::new();
+
+/// The tests of this file run one at a time: a measurement counts every thread's allocations
+/// and frees, so another test freeing memory meanwhile would lower the measured peak (seen
+/// once under load: the peak came out below the size of the finished tree).
+fn one_at_a_time() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 fn spot() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/spot.ply")
@@ -24,6 +33,7 @@ fn small_bench() -> BenchOptions {
 
 #[test]
 fn bench_runs_every_engine_on_every_kind_and_kdray_matches_brute_force() {
+    let _serial = one_at_a_time();
     let options = small_bench();
     let mut batches = 0;
     let rows = bench::run_bench(&options, |rows| {
@@ -54,6 +64,7 @@ fn bench_runs_every_engine_on_every_kind_and_kdray_matches_brute_force() {
 
 #[test]
 fn bench_reads_rays_from_a_file() {
+    let _serial = one_at_a_time();
     let mesh = Mesh::load(spot()).unwrap();
     let tree = KdTree::build(&mesh, &BuildConfig::default());
     let rays = generate(RayKind::Random, &tree, &mesh.bounds(), 500, 3).unwrap();
@@ -68,6 +79,7 @@ fn bench_reads_rays_from_a_file() {
 
 #[test]
 fn build_bench_reports_every_strategy_with_peak_memory() {
+    let _serial = one_at_a_time();
     let options = BuildOptions { meshes: vec![spot()], threads: 1, repeat: 2, ..BuildOptions::default() };
     let mut seen = 0;
     let rows = bench::run_build_bench(&options, Some(&ALLOCATOR), |_| seen += 1).unwrap();
@@ -88,6 +100,7 @@ fn build_bench_reports_every_strategy_with_peak_memory() {
 
 #[test]
 fn build_bench_without_an_allocator_has_no_peak() {
+    let _serial = one_at_a_time();
     let options = BuildOptions { meshes: vec![spot()], strategies: vec![Strategy::Sah], ..BuildOptions::default() };
     let rows = bench::run_build_bench(&options, None, |_| {}).unwrap();
     assert_eq!(rows[0].peak_build_bytes, None);
@@ -102,6 +115,7 @@ fn kdray(args: &[&str]) -> String {
 
 #[test]
 fn cli_bench_prints_one_json_line_per_engine() {
+    let _serial = one_at_a_time();
     let spot = spot();
     let out = kdray(&["bench", spot.to_str().unwrap(), "--kinds", "camera,random", "--count", "400", "--json"]);
     let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
@@ -113,6 +127,7 @@ fn cli_bench_prints_one_json_line_per_engine() {
 
 #[test]
 fn cli_bench_build_takes_a_strategy_list() {
+    let _serial = one_at_a_time();
     let spot = spot();
     let out = kdray(&["bench-build", spot.to_str().unwrap(), "--strategy", "sah,uniform:8", "--json"]);
     let rows: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
