@@ -183,8 +183,17 @@ fn assert_packet_agrees(tree: &KdTree, oracle: &BruteForce, rays: &[Ray; PACKET_
     Ok(())
 }
 
+/// Cases per property: 400, or `PROPTEST_CASES` for a longer search
+/// (`PROPTEST_CASES=200000 cargo test --release --test oracle` takes about six minutes here and
+/// found the sliver case in the regressions file).
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES").ok().and_then(|n| n.parse().ok()).unwrap_or(400)
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
+    // Empty meshes are rejected by two properties (about 2% of cases); the limit on rejections
+    // grows with the case count so that a long search does not stop on it.
+    #![proptest_config(ProptestConfig { cases: cases(), max_global_rejects: cases().max(1024), ..ProptestConfig::default() })]
 
     #[test]
     fn tree_matches_brute_force(mesh in mesh(), config in config(), rays in prop::collection::vec(ray(), 1..48)) {
