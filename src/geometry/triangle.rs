@@ -232,8 +232,8 @@ impl PreparedRay {
     /// A zero determinant (ray in the triangle's plane) is a miss. Zero-area triangles are
     /// left out by the engines altogether (see [`Triangle::is_degenerate`]). A triangle that
     /// passes the f32 sign test with a determinant within the f32 rounding error (a sliver, or a
-    /// triangle tiny for its distance from the origin) is decided again in f64 (see
-    /// [`undecided_in_f32`]), so that a reported hit lies on the triangle.
+    /// triangle tiny for its distance from the origin) is decided again in f64, so that a
+    /// reported hit lies on the triangle.
     #[inline(always)]
     pub fn intersect(&self, tri: &Triangle, tmin: f32, tmax: f32) -> Option<TriangleHit> {
         let (kx, ky, kz) = (self.kx, self.ky, self.kz);
@@ -302,6 +302,12 @@ pub(crate) const DET_ERROR: f32 = 128.0 * f32::EPSILON;
 /// such a determinant can land far from the triangle, where no tree cell holding the
 /// triangle sees it. `rel` are the vertices relative to the origin, `sheared` their 2-D
 /// coordinates. The packet test computes the same thing lane by lane with the same operations.
+///
+/// The price: watertightness rests on both triangles of an edge computing its edge function
+/// the same way. Two triangles decided in f64 still do; between a sliver decided in f64 and a
+/// neighbour decided in f32, a ray within rounding distance of their shared edge could in
+/// principle be refused by both. That is confined to triangles the f32 test cannot resolve at
+/// all, where it would otherwise report a hit at a meaningless distance.
 #[inline(always)]
 pub(crate) fn undecided_in_f32(det: f32, rel: [Vec3; 3], sheared: [f32; 6]) -> bool {
     let s = rel[0].abs().max(rel[1].abs()).max(rel[2].abs()).max_element();
