@@ -10,8 +10,8 @@ pub use aabb::Aabb;
 pub use glam::Vec3;
 pub use ray::{Hit, Ray};
 pub(crate) use triangle::axis_permutation;
-pub(crate) use triangle::{DET_ERROR, intersect_in_f64};
 pub use triangle::{PreparedRay, Triangle, TriangleHit};
+pub(crate) use triangle::{intersect_in_f64, undecided_in_f32};
 
 /// One of the three coordinate axes.
 pub type Axis = usize;

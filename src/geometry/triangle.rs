@@ -294,14 +294,14 @@ impl PreparedRay {
 /// (`S` the largest vertex coordinate relative to the origin, `P` the largest sheared 2-D
 /// coordinate): each sheared coordinate is off by at most ~5 `EPSILON * S`, each edge function
 /// by ~28 `EPSILON * S * P`, their sum by ~110. Rounded up for margin.
-pub(crate) const DET_ERROR: f32 = 128.0 * f32::EPSILON;
+const DET_ERROR: f32 = 128.0 * f32::EPSILON;
 
 /// True when the f32 test's determinant `det` may be wrong in sign or hugely off in size: it
 /// is no larger than the rounding error its edge functions can carry. This happens for slivers
 /// thinner than the f32 spacing at their distance from the origin; the distance computed from
 /// such a determinant can land far from the triangle, where no tree cell holding the
 /// triangle sees it. `rel` are the vertices relative to the origin, `sheared` their 2-D
-/// coordinates. The packet test computes the same thing lane by lane with the same operations.
+/// coordinates. The packet test calls it for each of its lanes.
 ///
 /// The price: watertightness rests on both triangles of an edge computing its edge function
 /// the same way. Two triangles decided in f64 still do; between a sliver decided in f64 and a

@@ -16,7 +16,7 @@
 
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node};
-use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, axis_permutation, intersect_in_f64};
+use crate::geometry::{Hit, Ray, Triangle, axis_permutation, intersect_in_f64, undecided_in_f32};
 use glam::{BVec4A, Vec4};
 
 /// Rays per packet: the lanes of one SSE register.
@@ -434,8 +434,9 @@ fn intersect4(p: &PacketRays, tri: &Triangle, active: BVec4A, tmax: Vec4) -> Lan
 }
 
 /// Lanes that passed the sign test with a determinant within its rounding error are decided
-/// again in f64, as `undecided_in_f32` and the single-ray test decide (the same operations, so
-/// the same lanes and answers). Out of line: the packet loop runs it only when a lane is inside.
+/// again in f64: each inside lane asks the single-ray test's own `undecided_in_f32` with its
+/// lane's values (the same f32 numbers, so the same lanes) and gets the same f64 answer. Out of
+/// line: the packet loop runs it only when a lane is inside.
 #[inline(never)]
 fn redo_undecided_lanes(
     p: &PacketRays,
@@ -445,23 +446,17 @@ fn redo_undecided_lanes(
     tmax: Vec4,
     hits: &mut LaneHits,
 ) {
-    let [kx, ky, kz] = p.permutation;
-    let rel = |v: glam::Vec3, k: usize| Vec4::splat(v[k]) - p.origin[k];
-    let max_abs = |x: Vec4, y: Vec4, z: Vec4| x.abs().max(y.abs()).max(z.abs());
-    let corner = |v: glam::Vec3| max_abs(rel(v, kx), rel(v, ky), rel(v, kz));
-    let s = corner(tri.a).max(corner(tri.b)).max(corner(tri.c));
-    let [ax, ay, bx, by, cx, cy] = sheared;
-    let largest = max_abs(ax, ay, bx).max(max_abs(by, cx, cy));
-    let undecided = inside & !hits.det.abs().cmpgt(Vec4::splat(DET_ERROR) * s * largest);
-    if !undecided.any() {
-        return;
-    }
     let (mut t, mut det, mut v, mut w) = (hits.t.to_array(), hits.det.to_array(), hits.v.to_array(), hits.w.to_array());
     let mut valid = hits.valid.bitmask();
     let lane = |x: &[Vec4; 3], l: usize| glam::Vec3::new(x[0].to_array()[l], x[1].to_array()[l], x[2].to_array()[l]);
-    for l in set_lanes(undecided) {
+    for l in set_lanes(inside) {
+        let origin = lane(&p.origin, l);
+        let rel = [tri.a - origin, tri.b - origin, tri.c - origin];
+        if !undecided_in_f32(det[l], rel, sheared.map(|c| c.to_array()[l])) {
+            continue;
+        }
         let (tmin, tmax) = (p.tmin.to_array()[l], tmax.to_array()[l]);
-        let hit = intersect_in_f64(lane(&p.origin, l), lane(&p.direction, l), p.permutation, tri, tmin, tmax);
+        let hit = intersect_in_f64(origin, lane(&p.direction, l), p.permutation, tri, tmin, tmax);
         valid &= !(1 << l);
         if let Some(h) = hit {
             // det = 1 makes the caller's barycentrics `v / det`, `w / det` these exactly.
