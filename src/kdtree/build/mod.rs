@@ -185,25 +185,35 @@ impl<'a> Builder<'a> {
             self.build_node(&mut out, cell, work, depth);
             return Part::Whole(out);
         }
+        match self.divide(cell, work, depth) {
+            Err(work) => {
+                self.make_leaf(&mut out, work.triangles());
+                Part::Whole(out)
+            }
+            Ok((split, [(left_cell, left), (right_cell, right)])) => {
+                let (left, right) =
+                    rayon::join(|| self.part(left_cell, left, depth + 1), || self.part(right_cell, right, depth + 1));
+                Part::Split { axis: split.axis, position: split.position, children: Box::new([left, right]) }
+            }
+        }
+    }
+
+    /// The node's split with each child's cell and triangles, or the node's triangles back
+    /// when it becomes a leaf.
+    fn divide<W: NodeWork>(&self, cell: Aabb, work: W, depth: u32) -> Result<(Split, [(Aabb, W); 2]), W> {
         let Some(split) = self.choose_split(&cell, &work, depth) else {
-            self.make_leaf(&mut out, work.triangles());
-            return Part::Whole(out);
+            return Err(work);
         };
         let (left_cell, right_cell) = cell.split(split.axis, split.position);
         let (left, right) = work.split(self, &split, &left_cell, &right_cell);
-        let (left, right) =
-            rayon::join(|| self.part(left_cell, left, depth + 1), || self.part(right_cell, right, depth + 1));
-        Part::Split { axis: split.axis, position: split.position, children: Box::new([left, right]) }
+        Ok((split, [(left_cell, left), (right_cell, right)]))
     }
 
     fn build_node<W: NodeWork>(&self, out: &mut Subtree, cell: Aabb, work: W, depth: u32) {
-        let split = self.choose_split(&cell, &work, depth);
-        let Some(split) = split else {
-            self.make_leaf(out, work.triangles());
-            return;
+        let (split, [(left_cell, left), (right_cell, right)]) = match self.divide(cell, work, depth) {
+            Ok(divided) => divided,
+            Err(work) => return self.make_leaf(out, work.triangles()),
         };
-        let (left_cell, right_cell) = cell.split(split.axis, split.position);
-        let (left, right) = work.split(self, &split, &left_cell, &right_cell);
         let me = out.nodes.len();
         out.nodes.push(Node::leaf(0, 0)); // placeholder until the right child's index is known
         out.bounds.push(Aabb::EMPTY);
