@@ -303,6 +303,7 @@ fn parse_heatmap(s: &str) -> Result<Heatmap, String> {
 }
 
 fn main() -> ExitCode {
+    end_quietly_on_closed_pipe();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => e.exit(), // --help and --version
@@ -317,6 +318,18 @@ fn main() -> ExitCode {
             eprintln!("kdray: error: {e:#}");
             ExitCode::from(2)
         }
+    }
+}
+
+/// Lets a write to a closed pipe (`kdray dump mesh.ply --json | head -c 100`) end the process quietly,
+/// as it does for other Unix tools. Rust programs ignore SIGPIPE by default, which turns such a
+/// write into an error and makes `println!` panic with a backtrace.
+fn end_quietly_on_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: runs first in `main`, before any other thread exists, and installs the default
+    // action, a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

@@ -26,6 +26,28 @@ fn fails(args: &[&str]) -> String {
     err
 }
 
+/// A reader that stops early (`kdray dump ... --json | head -c 100`) ends kdray quietly, without the
+/// panic and backtrace that Rust's default (SIGPIPE ignored, `println!` panicking) would print.
+#[test]
+fn a_closed_pipe_ends_kdray_quietly() {
+    use std::io::Read;
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kdray"))
+        .args(["dump", &bunny(), "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("kdray runs");
+    let mut start = [0u8; 100];
+    child.stdout.take().expect("piped").read_exact(&mut start).expect("kdray writes");
+    assert!(start.starts_with(b"{"), "dump writes JSON");
+    // The dump is megabytes long, so kdray is still writing when the pipe closes here.
+    let out = child.wait_with_output().expect("kdray ends");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.is_empty(), "nothing on stderr expected, got: {err}");
+    assert!(!out.status.success(), "cut off before the end, so not a success");
+}
+
 fn temp_dir() -> tempfile::TempDir {
     tempfile::tempdir().unwrap()
 }
