@@ -107,6 +107,20 @@ fn config() -> impl Strategy<Value = BuildConfig> {
         })
 }
 
+/// Where a unit-sized scene is put: a scale (tiny, unit or huge) and an offset of up to 10,000
+/// times the scene's size, so that coordinates carry large rounding errors relative to the
+/// triangles, which the traversal's error bounds must cover.
+fn placement() -> impl Strategy<Value = (f32, Vec3)> {
+    let scale = prop_oneof![Just(1e-3f32), Just(1.0), Just(1e3), 1e-2f32..1e2];
+    let magnitude = prop_oneof![Just(0.0f32), Just(10.0), Just(1e3), Just(1e4)];
+    (scale, magnitude, point()).prop_map(|(scale, magnitude, p)| (scale, p * magnitude * scale))
+}
+
+/// The scene point `p` moved to `placement`.
+fn placed(p: Vec3, (scale, offset): (f32, Vec3)) -> Vec3 {
+    p * scale + offset
+}
+
 fn assert_agrees(tree: &KdTree, oracle: &BruteForce, ray: &Ray) -> Result<(), TestCaseError> {
     let expected = oracle.intersect(ray);
     prop_assert_eq!(tree.intersect(ray), expected, "closest hit differs for {:?}", ray);
@@ -216,6 +230,33 @@ proptest! {
             let target = t.a + (t.b - t.a) * u + (t.c - t.a) * v.min(1.0 - u).max(0.0);
             let ray = Ray::new(from, target - from);
             assert_agrees(&tree, &oracle, &ray)?;
+        }
+    }
+
+    #[test]
+    fn scaled_and_displaced_scenes_agree(
+        mesh in mesh(),
+        config in config(),
+        at in placement(),
+        picks in prop::collection::vec((any::<prop::sample::Index>(), 0.0f32..1.0, 0.0f32..1.0, point()), 1..24),
+        rays in prop::collection::vec(ray(), 1..24),
+    ) {
+        prop_assume!(mesh.triangle_count() > 0);
+        let moved: Vec<Triangle> =
+            mesh.triangles().map(|t| Triangle::new(placed(t.a, at), placed(t.b, at), placed(t.c, at))).collect();
+        let mesh = Mesh::from_triangles(&moved).unwrap();
+        let tree = KdTree::build(&mesh, &config);
+        let oracle = BruteForce::new(&mesh);
+        // Free rays, their ranges scaled with the scene, and rays aimed at points of triangles.
+        for ray in &rays {
+            let ray = Ray { origin: placed(ray.origin, at), tmin: ray.tmin * at.0, tmax: ray.tmax * at.0, ..*ray };
+            assert_agrees(&tree, &oracle, &ray)?;
+        }
+        for (pick, u, v, from) in picks {
+            let t = mesh.triangle(pick.index(mesh.triangle_count()));
+            let target = t.a + (t.b - t.a) * u + (t.c - t.a) * v.min(1.0 - u).max(0.0);
+            let from = placed(from, at);
+            assert_agrees(&tree, &oracle, &Ray::new(from, target - from))?;
         }
     }
 
