@@ -50,8 +50,8 @@ pub struct KdTree {
     indices: Vec<u32>,
     triangles: Vec<Triangle>,
     root_box: Aabb,
-    /// Index of the first of the empty right leaves, which are stored last (see
-    /// [`move_empty_right_leaves_last`]); `u32::MAX` for a single-leaf tree.
+    /// Index of the first of the empty right leaves, which are stored last (the builder's
+    /// assembly puts them there); `u32::MAX` when there are none.
     empty_tail: u32,
     /// Largest absolute coordinate of the root box, for the traversal's error bounds.
     scene_scale: f32,
@@ -87,11 +87,10 @@ impl KdTree {
                 builder.build(root_box, PrimList { prims, candidates: build::Candidates::Uniform(samples) })
             }
         };
-        let (nodes, bounds, empty_tail) = move_empty_right_leaves_last(out.nodes, out.bounds);
         KdTree {
-            nodes,
-            bounds,
-            empty_tail,
+            nodes: out.nodes,
+            bounds: out.bounds,
+            empty_tail: out.empty_tail,
             indices: out.indices,
             root_box,
             scene_scale: root_box.max_abs_coordinate(),
@@ -140,48 +139,4 @@ impl KdTree {
     pub fn build_seconds(&self) -> f64 {
         self.build_seconds
     }
-}
-
-/// Moves every empty leaf that is a right child to the end of the node array, keeping the order
-/// of everything else. The layout rules still hold (a left child is the next node; a right child
-/// comes after its sibling's whole subtree), and the traversal recognizes such a child as empty
-/// from its index alone, without loading it: half of the empty-space cut-offs leave one.
-fn move_empty_right_leaves_last(mut nodes: Vec<Node>, mut bounds: Vec<Aabb>) -> (Vec<Node>, Vec<Aabb>, u32) {
-    let mut moved = vec![false; nodes.len()];
-    for n in nodes.iter().filter(|n| !n.is_leaf()) {
-        let r = n.right_child() as usize;
-        moved[r] = nodes[r].is_leaf() && nodes[r].count() == 0;
-    }
-    let kept = moved.iter().filter(|&&m| !m).count();
-    let (mut next_kept, mut next_moved) = (0u32, kept as u32);
-    let new_index: Vec<u32> = moved
-        .iter()
-        .map(|&m| {
-            let slot = if m { &mut next_moved } else { &mut next_kept };
-            *slot += 1;
-            *slot - 1
-        })
-        .collect();
-    // In place, front to back: a kept node only moves towards the front, onto a node already
-    // read, so no second pair of arrays (and no fresh memory to fault in) is needed. The moved
-    // leaves are all empty; only their first-index fields are set aside.
-    let mut moved_firsts = Vec::with_capacity(nodes.len() - kept);
-    for i in 0..nodes.len() {
-        let n = nodes[i];
-        if moved[i] {
-            debug_assert!(bounds[i].is_empty(), "an empty leaf has empty bounds");
-            moved_firsts.push(n.first());
-            continue;
-        }
-        let j = new_index[i] as usize;
-        nodes[j] =
-            if n.is_leaf() { n } else { Node::internal(n.axis(), n.split(), new_index[n.right_child() as usize]) };
-        bounds[j] = bounds[i];
-    }
-    for (k, first) in moved_firsts.into_iter().enumerate() {
-        nodes[kept + k] = Node::leaf(first, 0);
-        bounds[kept + k] = Aabb::EMPTY;
-    }
-    let tail = if kept == nodes.len() { u32::MAX } else { kept as u32 };
-    (nodes, bounds, tail)
 }

@@ -90,16 +90,6 @@ impl Node {
     pub fn triangle_range(&self) -> std::ops::Range<usize> {
         self.first() as usize..(self.first() + self.count()) as usize
     }
-
-    /// The same node with its child or index offsets moved, used when subtrees built apart are
-    /// appended to one array.
-    pub(crate) fn relocated(self, node_offset: u32, index_offset: u32) -> Node {
-        if self.is_leaf() {
-            Node::leaf(self.first() + index_offset, self.count())
-        } else {
-            Node::internal(self.axis(), self.split(), self.right_child() + node_offset)
-        }
-    }
 }
 
 impl std::fmt::Debug for Node {

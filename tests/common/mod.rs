@@ -40,6 +40,18 @@ pub fn check_structure(tree: &KdTree, mesh: &Mesh, config: &BuildConfig) -> Resu
             below[i] = below[i + 1] + below[r];
         }
     }
+    // Empty leaves that are right children come after every other node (the traversal knows
+    // them for empty from their index).
+    let mut empty_right = vec![false; nodes.len()];
+    for n in nodes.iter().filter(|n| !n.is_leaf()) {
+        let r = n.right_child() as usize;
+        empty_right[r] = nodes[r].is_leaf() && nodes[r].count() == 0;
+    }
+    if let Some(first) = empty_right.iter().position(|&e| e) {
+        if let Some(j) = empty_right[first..].iter().position(|&e| !e) {
+            return Err(format!("node {} comes after the empty right leaf {first}", first + j));
+        }
+    }
     tree.walk_cells(|i, node, depth, _cell| {
         if result.is_err() {
             return;

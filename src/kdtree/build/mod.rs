@@ -4,8 +4,11 @@
 //! `planes` (uniform samples and end points over plain reference lists) and `sweep`
 //! (the O(N log N) event sweep with perfect splits).
 
+mod assemble;
 mod planes;
 mod sweep;
+
+pub(crate) use assemble::Layout;
 
 pub(crate) use planes::{Candidates, PrimList};
 pub(crate) use sweep::EventNode;
@@ -13,6 +16,7 @@ pub(crate) use sweep::EventNode;
 use super::cost::SahCost;
 use super::{BuildConfig, Node};
 use crate::geometry::{Aabb, Axis, Triangle};
+use assemble::Part;
 
 /// A triangle reference inside a node: which triangle, and the part of its box inside the node.
 #[derive(Clone, Copy, Debug)]
@@ -71,90 +75,6 @@ pub(crate) struct Subtree {
     pub indices: Vec<u32>,
 }
 
-/// A tree built in parts: the nodes built in parallel keep their two children's arrays apart
-/// until the whole tree is done, so that every node is copied into place once, at the end,
-/// rather than once per parallel level above it (which took 10-14% of the dragon's build).
-enum Part {
-    Whole(Subtree),
-    Split { axis: Axis, position: f32, children: Box<[Part; 2]> },
-}
-
-impl Part {
-    fn node_count(&self) -> usize {
-        match self {
-            Part::Whole(s) => s.nodes.len(),
-            Part::Split { children, .. } => 1 + children.iter().map(Part::node_count).sum::<usize>(),
-        }
-    }
-
-    fn index_count(&self) -> usize {
-        match self {
-            Part::Whole(s) => s.indices.len(),
-            Part::Split { children, .. } => children.iter().map(Part::index_count).sum(),
-        }
-    }
-
-    /// The whole tree, depth first, copied out of its parts one array at a time (nodes, then
-    /// bounds, then indices), each part's array freed as soon as it is copied: only one output
-    /// array is filled on top of the parts at any time, which keeps the build's peak memory down.
-    fn assemble(mut self) -> Subtree {
-        let (node_count, index_count) = (self.node_count(), self.index_count());
-        let mut nodes = Vec::with_capacity(node_count);
-        self.take_nodes(&mut nodes, &mut 0);
-        let mut bounds = Vec::with_capacity(node_count);
-        self.take_bounds(&mut bounds);
-        let mut indices = Vec::with_capacity(index_count);
-        self.take_indices(&mut indices);
-        Subtree { nodes, bounds, indices }
-    }
-
-    /// Appends the part's nodes to `out`, child and index references moved past what is
-    /// already there (`index_offset`: the indices of the parts before this one).
-    fn take_nodes(&mut self, out: &mut Vec<Node>, index_offset: &mut u32) {
-        match self {
-            Part::Whole(s) => {
-                let node_offset = out.len() as u32;
-                out.extend(std::mem::take(&mut s.nodes).into_iter().map(|n| n.relocated(node_offset, *index_offset)));
-                *index_offset += s.indices.len() as u32;
-            }
-            Part::Split { axis, position, children } => {
-                let me = out.len();
-                out.push(Node::leaf(0, 0)); // placeholder until the right child's index is known
-                children[0].take_nodes(out, index_offset);
-                let right_index = out.len() as u32;
-                children[1].take_nodes(out, index_offset);
-                out[me] = Node::internal(*axis, *position, right_index);
-            }
-        }
-    }
-
-    /// Appends the part's node bounds to `out` and returns the bounds of its root.
-    fn take_bounds(&mut self, out: &mut Vec<Aabb>) -> Aabb {
-        match self {
-            Part::Whole(s) => {
-                let root_bounds = s.bounds[0];
-                out.extend(std::mem::take(&mut s.bounds));
-                root_bounds
-            }
-            Part::Split { children, .. } => {
-                let me = out.len();
-                out.push(Aabb::EMPTY);
-                let bounds = children[0].take_bounds(out).union(&children[1].take_bounds(out));
-                out[me] = bounds;
-                bounds
-            }
-        }
-    }
-
-    /// Appends the part's primitive indices to `out`.
-    fn take_indices(&mut self, out: &mut Vec<u32>) {
-        match self {
-            Part::Whole(s) => out.extend(std::mem::take(&mut s.indices)),
-            Part::Split { children, .. } => children.iter_mut().for_each(|c| c.take_indices(out)),
-        }
-    }
-}
-
 /// Nodes with at least this many references build their two children in parallel, as parts
 /// of their own (dozens of tasks for a million triangles).
 const PARALLEL_MIN_PRIMS: usize = 32 * 1024;
@@ -173,7 +93,7 @@ impl<'a> Builder<'a> {
     }
 
     /// Builds the whole tree over `work` inside `cell`.
-    pub fn build<W: NodeWork>(&self, cell: Aabb, work: W) -> Subtree {
+    pub fn build<W: NodeWork>(&self, cell: Aabb, work: W) -> Layout {
         self.part(cell, work, 0).assemble()
     }
 
@@ -183,17 +103,17 @@ impl<'a> Builder<'a> {
         let mut out = Subtree::default();
         if work.len() < PARALLEL_MIN_PRIMS {
             self.build_node(&mut out, cell, work, depth);
-            return Part::Whole(out);
+            return Part::whole(out);
         }
         match self.divide(cell, work, depth) {
             Err(work) => {
                 self.make_leaf(&mut out, work.triangles());
-                Part::Whole(out)
+                Part::whole(out)
             }
             Ok((split, [(left_cell, left), (right_cell, right)])) => {
                 let (left, right) =
                     rayon::join(|| self.part(left_cell, left, depth + 1), || self.part(right_cell, right, depth + 1));
-                Part::Split { axis: split.axis, position: split.position, children: Box::new([left, right]) }
+                Part::split(split.axis, split.position, left, right)
             }
         }
     }
