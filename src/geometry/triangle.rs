@@ -48,34 +48,31 @@ impl Triangle {
     /// assert_eq!((b.min.x, b.max.x, b.max.y), (1.0, 2.0, 1.0));
     /// ```
     pub fn clipped_bounds(&self, cell: &Aabb) -> Option<Aabb> {
-        let mut poly = Polygon::default();
-        for p in [self.a, self.b, self.c] {
-            poly.push([p.x as f64, p.y as f64, p.z as f64]);
+        let mut clip = Clipper::new(self);
+        clip.clip_axes(cell, 0..3)?;
+        clip.bounds(cell)
+    }
+
+    /// [`Triangle::clipped_bounds`] in each half of a cell split at a plane on `axis`, with the
+    /// same results as two calls. The halves share their planes on the axes before `axis`, and
+    /// the clipping against those is done once.
+    ///
+    /// ```
+    /// use kdray::geometry::{Aabb, Triangle, Vec3};
+    /// let t = Triangle::new(Vec3::ZERO, Vec3::new(2.0, 0.0, 0.0), Vec3::new(0.0, 2.0, 0.0));
+    /// let (left, right) = Aabb::new(Vec3::splat(-1.0), Vec3::splat(3.0)).split(1, 1.0);
+    /// assert_eq!(t.clipped_bounds_in_halves(&left, &right, 1), [t.clipped_bounds(&left), t.clipped_bounds(&right)]);
+    /// ```
+    pub fn clipped_bounds_in_halves(&self, left: &Aabb, right: &Aabb, axis: usize) -> [Option<Aabb>; 2] {
+        debug_assert!((0..axis).all(|k| left.min[k] == right.min[k] && left.max[k] == right.max[k]));
+        let mut shared = Clipper::new(self);
+        if shared.clip_axes(left, 0..axis).is_none() {
+            return [None, None];
         }
-        let mut next = Polygon::default();
-        let tri_box = self.bounds();
-        for axis in 0..3 {
-            for (bound, keep_below) in [(cell.min[axis] as f64, false), (cell.max[axis] as f64, true)] {
-                // A plane the triangle does not cross cuts nothing off.
-                let inside =
-                    if keep_below { tri_box.max[axis] as f64 <= bound } else { tri_box.min[axis] as f64 >= bound };
-                if inside {
-                    continue;
-                }
-                clip_polygon(&poly, axis, bound, keep_below, &mut next);
-                std::mem::swap(&mut poly, &mut next);
-                if poly.len == 0 {
-                    return None;
-                }
-            }
-        }
-        let mut b = Aabb::EMPTY;
-        for p in &poly.points[..poly.len] {
-            b.min = b.min.min(Vec3::from_array(p.map(round_down)));
-            b.max = b.max.max(Vec3::from_array(p.map(round_up)));
-        }
-        let b = b.intersection(cell);
-        (!b.is_empty()).then_some(b)
+        let mut other = shared.clone();
+        let in_left = shared.clip_axes(left, axis..3).and_then(|()| shared.bounds(left));
+        let in_right = other.clip_axes(right, axis..3).and_then(|()| other.bounds(right));
+        [in_left, in_right]
     }
 
     /// Unit normal by the right-hand rule over `a`, `b`, `c` (zero for a degenerate triangle).
@@ -84,9 +81,72 @@ impl Triangle {
     }
 }
 
+/// A triangle being clipped plane by plane.
+#[derive(Clone)]
+struct Clipper {
+    /// The polygon so far, and room for the next; the two trade roles after every step (by
+    /// index: swapping the polygons themselves copied both arrays each time).
+    polygons: [Polygon; 2],
+    current: usize,
+    /// The triangle's own box: a plane it does not cross cuts nothing off.
+    tri_box: Aabb,
+}
+
+impl Clipper {
+    fn new(t: &Triangle) -> Clipper {
+        let mut polygon = Polygon::default();
+        for p in [t.a, t.b, t.c] {
+            polygon.push([p.x as f64, p.y as f64, p.z as f64]);
+        }
+        Clipper { polygons: [polygon, Polygon::default()], current: 0, tri_box: t.bounds() }
+    }
+
+    /// Clips against the planes of `cell` on `axes` (the lower one first on each axis); `None`
+    /// when nothing is left.
+    fn clip_axes(&mut self, cell: &Aabb, axes: std::ops::Range<usize>) -> Option<()> {
+        for axis in axes {
+            for (bound, keep_below) in [(cell.min[axis] as f64, false), (cell.max[axis] as f64, true)] {
+                let crossed = if keep_below {
+                    (self.tri_box.max[axis] as f64) > bound
+                } else {
+                    (self.tri_box.min[axis] as f64) < bound
+                };
+                if !crossed {
+                    continue;
+                }
+                let [first, second] = &mut self.polygons;
+                let (from, to) = if self.current == 0 { (first, second) } else { (second, first) };
+                clip_polygon(from, axis, bound, keep_below, to);
+                self.current = 1 - self.current;
+                if to.len == 0 {
+                    return None;
+                }
+            }
+        }
+        Some(())
+    }
+
+    /// The polygon's box rounded outwards to f32 and cut to `cell`; `None` when empty.
+    fn bounds(&self, cell: &Aabb) -> Option<Aabb> {
+        let polygon = &self.polygons[self.current];
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for p in &polygon.points[..polygon.len] {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        // Rounding is monotone, so rounding the extremes gives the extremes of the rounded
+        // corners, for six roundings instead of six per corner.
+        let b = Aabb::new(Vec3::from_array(lo.map(round_down)), Vec3::from_array(hi.map(round_up)));
+        let b = b.intersection(cell);
+        (!b.is_empty()).then_some(b)
+    }
+}
+
 /// A convex polygon on the stack: a triangle clipped by the six planes of a box has at most
 /// nine corners.
-#[derive(Default)]
+#[derive(Clone, Default)]
 struct Polygon {
     points: [[f64; 3]; 9],
     len: usize,
@@ -105,8 +165,8 @@ fn clip_polygon(poly: &Polygon, axis: usize, bound: f64, keep_below: bool, out: 
     out.len = 0;
     let inside = |p: &[f64; 3]| if keep_below { p[axis] <= bound } else { p[axis] >= bound };
     let points = &poly.points[..poly.len];
-    for (i, cur) in points.iter().enumerate() {
-        let prev = &points[(i + points.len() - 1) % points.len()];
+    let Some(mut prev) = points.last() else { return };
+    for cur in points {
         let (cur_in, prev_in) = (inside(cur), inside(prev));
         if cur_in != prev_in {
             let t = (bound - prev[axis]) / (cur[axis] - prev[axis]);
@@ -120,6 +180,7 @@ fn clip_polygon(poly: &Polygon, axis: usize, bound: f64, keep_below: bool, out: 
         if cur_in {
             out.push(*cur);
         }
+        prev = cur;
     }
 }
 
@@ -358,6 +419,39 @@ mod tests {
 
     fn tri() -> Triangle {
         Triangle::new(Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 1.0))
+    }
+
+    #[test]
+    fn clipped_boxes_hold_the_triangle_inside_the_cell_and_halves_agree() {
+        let mut seed = 99u64;
+        // Uniform in [-2, 2).
+        let mut next = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0
+        };
+        for _ in 0..2000 {
+            let [a, b, c, p, q] = [(); 5].map(|()| Vec3::new(next(), next(), next()));
+            let t = Triangle::new(a, b, c);
+            let cell = Aabb::new(p.min(q), p.max(q));
+            let (axis, f) = ((next() + 2.0) as usize % 3, (next() + 2.0) / 4.0);
+            let position = cell.min[axis] + (cell.max[axis] - cell.min[axis]) * f;
+            let (left, right) = cell.split(axis, position);
+            let halves = t.clipped_bounds_in_halves(&left, &right, axis);
+            assert_eq!(halves, [t.clipped_bounds(&left), t.clipped_bounds(&right)]);
+            // Every sampled point of the triangle inside a cell lies in that cell's box.
+            for (half, b) in [(left, halves[0]), (right, halves[1]), (cell, t.clipped_bounds(&cell))] {
+                for i in 0..=8 {
+                    for j in 0..=8 - i {
+                        let (u, v) = (i as f32 / 8.0, j as f32 / 8.0);
+                        let x = t.a + (t.b - t.a) * u + (t.c - t.a) * v;
+                        if half.contains_point(x) {
+                            let b = b.expect("a point of the triangle is in the cell");
+                            assert!(b.contains_point(x), "{x} of {t:?} outside {b:?}, cell {half:?}");
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]

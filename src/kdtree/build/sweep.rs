@@ -184,15 +184,18 @@ fn map_axes<T: Send>(n: usize, f: impl Fn(Axis) -> T + Sync) -> [T; 3] {
     }
 }
 
-/// The part of a straddling reference inside a child cell: the clipped triangle's box, or the
-/// reference box cut to the cell should clipping round away a sliver.
-fn clip_into(triangle: &Triangle, prim: &Prim, cell: &Aabb) -> Prim {
-    let bounds = triangle
-        .clipped_bounds(cell)
-        .map(|b| b.intersection(&prim.bounds))
-        .filter(|b| !b.is_empty())
-        .unwrap_or_else(|| prim.bounds.intersection(cell));
-    Prim { tri: prim.tri, bounds }
+/// The parts of a straddling reference inside the two children's cells: the clipped
+/// triangle's box in each, or the reference box cut to the cell should clipping round away a
+/// sliver.
+fn clip_into_halves(triangle: &Triangle, prim: &Prim, split: &Split, cells: [&Aabb; 2]) -> [Prim; 2] {
+    let clipped = triangle.clipped_bounds_in_halves(cells[0], cells[1], split.axis);
+    [0, 1].map(|side| {
+        let bounds = clipped[side]
+            .map(|b| b.intersection(&prim.bounds))
+            .filter(|b| !b.is_empty())
+            .unwrap_or_else(|| prim.bounds.intersection(cells[side]));
+        Prim { tri: prim.tri, bounds }
+    })
 }
 
 /// How a split hands a node's references to its two children.
@@ -240,8 +243,7 @@ impl NodeWork for EventNode {
             let (mut to_left, mut to_right) = (*p, *p);
             if side == Side::Both {
                 let triangle = &builder.triangles[p.tri as usize];
-                to_left = clip_into(triangle, p, left_cell);
-                to_right = clip_into(triangle, p, right_cell);
+                [to_left, to_right] = clip_into_halves(triangle, p, split, [left_cell, right_cell]);
                 part.straddlers.push(i);
             }
             let mut index = [ABSENT; 2];
