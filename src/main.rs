@@ -321,9 +321,9 @@ fn main() -> ExitCode {
     }
 }
 
-/// Lets a write to a closed pipe (`kdray dump mesh.ply --json | head -c 100`) end the process quietly,
-/// as it does for other Unix tools. Rust programs ignore SIGPIPE by default, which turns such a
-/// write into an error and makes `println!` panic with a backtrace.
+/// Lets a write to a closed pipe (`kdray dump mesh.ply --json | head -c 100`) end the process
+/// quietly, as it does for other Unix tools. Rust programs ignore SIGPIPE by default, which
+/// turns such a write into an error and makes `println!` panic with a backtrace.
 fn end_quietly_on_closed_pipe() {
     #[cfg(unix)]
     // SAFETY: runs first in `main`, before any other thread exists, and installs the default

@@ -123,10 +123,6 @@ impl Part {
     /// index references moved to their final values (`index_offset`: the indices of the parts
     /// before this one).
     fn take_nodes(&mut self, out: &mut Vec<Node>, tail: &mut Vec<Node>, kept: u32, index_offset: &mut u32) {
-        let right_index = match self {
-            Part::Split { children, .. } => children[1].root_index(kept),
-            Part::Whole(_) => 0,
-        };
         match self {
             Part::Whole(w) => {
                 let (mut next_kept, mut next_tail) = (w.kept_at, kept + w.tail_at);
@@ -149,7 +145,7 @@ impl Part {
             }
             Part::Split { axis, position, at, children } => {
                 debug_assert_eq!(out.len(), *at as usize);
-                out.push(Node::internal(*axis, *position, right_index));
+                out.push(Node::internal(*axis, *position, children[1].root_index(kept)));
                 children[0].take_nodes(out, tail, kept, index_offset);
                 children[1].take_nodes(out, tail, kept, index_offset);
             }

@@ -187,8 +187,8 @@ fn map_axes<T: Send>(n: usize, f: impl Fn(Axis) -> T + Sync) -> [T; 3] {
 /// The parts of a straddling reference inside the two children's cells: the clipped
 /// triangle's box in each, or the reference box cut to the cell should clipping round away a
 /// sliver.
-fn clip_into_halves(triangle: &Triangle, prim: &Prim, split: &Split, cells: [&Aabb; 2]) -> [Prim; 2] {
-    let clipped = triangle.clipped_bounds_in_halves(cells[0], cells[1], split.axis);
+fn clip_into_halves(triangle: &Triangle, prim: &Prim, axis: Axis, cells: [&Aabb; 2]) -> [Prim; 2] {
+    let clipped = triangle.clipped_bounds_in_halves(cells[0], cells[1], axis);
     [0, 1].map(|side| {
         let bounds = clipped[side]
             .map(|b| b.intersection(&prim.bounds))
@@ -243,7 +243,7 @@ impl NodeWork for EventNode {
             let (mut to_left, mut to_right) = (*p, *p);
             if side == Side::Both {
                 let triangle = &builder.triangles[p.tri as usize];
-                [to_left, to_right] = clip_into_halves(triangle, p, split, [left_cell, right_cell]);
+                [to_left, to_right] = clip_into_halves(triangle, p, split.axis, [left_cell, right_cell]);
                 part.straddlers.push(i);
             }
             let mut index = [ABSENT; 2];
