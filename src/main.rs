@@ -253,6 +253,9 @@ struct BenchArgs {
     /// Rays answered by brute force (spread over the batch; the time is extrapolated).
     #[arg(long, default_value_t = 2000)]
     brute_sample: usize,
+    /// Timed passes per engine and batch; the fastest is reported (brute force runs once).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    repeat: u32,
     /// One JSON object per line per (mesh, kind, engine) instead of tables.
     #[arg(long)]
     json: bool,
@@ -663,6 +666,7 @@ fn run_bench(a: BenchArgs) -> Result<()> {
         rays_file: a.rays,
         threads: a.build.threads.unwrap_or(0),
         brute_sample: a.brute_sample,
+        repeat: a.repeat as usize,
         build: a.build.config()?,
     };
     let json = a.json;

@@ -205,7 +205,26 @@ fn bad_input_gives_one_line_and_exit_2() {
     let huge =
         fails(&["rays", s(&mesh), "--kind", "camera", "--count", "100000000000000", "-o", s(&dir.path().join("r"))]);
     assert!(huge.contains("--count"), "{huge}");
+    assert!(fails(&["bench", s(&mesh), "--repeat", "0"]).contains("--repeat"));
     fails(&["frobnicate"]);
+}
+
+/// `kdray bench --repeat R` times every engine R times and still prints one row per engine,
+/// with kdray agreeing with brute force.
+#[test]
+fn bench_prints_one_json_row_per_engine_whatever_the_repeat() {
+    let spot = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/spot.ply");
+    let rows = |repeat: &str| -> Vec<Value> {
+        let args = ["bench", s(&spot), "--kinds", "random", "--count", "500", "--brute-sample", "50", "--json"];
+        ok(&[&args[..], &["--repeat", repeat]].concat()).lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+    };
+    let (once, thrice) = (rows("1"), rows("3"));
+    assert_eq!(once.len(), thrice.len());
+    for (a, b) in once.iter().zip(&thrice) {
+        assert_eq!((&a["engine"], &a["disagreements"]), (&b["engine"], &b["disagreements"]));
+    }
+    let brute = thrice.iter().find(|r| r["engine"].as_str().unwrap().starts_with("brute force")).unwrap();
+    assert_eq!((brute["compared"].as_u64(), brute["disagreements"].as_u64()), (Some(50), Some(0)));
 }
 
 /// The statements of a dot file as the tests read it: node declarations and edges, after

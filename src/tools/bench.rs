@@ -48,6 +48,10 @@ pub struct BenchOptions {
     pub threads: usize,
     /// Rays answered by brute force (evenly spread over the batch, then extrapolated).
     pub brute_sample: usize,
+    /// Timed passes per engine and batch; the fastest counts. One pass of a fast engine over
+    /// a million rays takes tens of milliseconds, short enough for one descheduled thread on a
+    /// shared machine to halve it.
+    pub repeat: usize,
     /// kdray's build configuration.
     pub build: BuildConfig,
 }
@@ -62,6 +66,7 @@ impl Default for BenchOptions {
             rays_file: None,
             threads: 0,
             brute_sample: 2000,
+            repeat: 3,
             build: BuildConfig::default(),
         }
     }
@@ -223,12 +228,20 @@ fn compare(
     (count, examples)
 }
 
-/// Times `f` on `rays` after a short untimed warm-up on their first few.
-fn timed(rays: &[Ray], f: impl Fn(&[Ray]) -> Answers) -> (Answers, f64) {
+/// Times `f` on `rays` `passes` times (at least once) after a short untimed warm-up on their
+/// first few; returns the first pass's answers (every pass gives the same) and the fastest
+/// pass's seconds.
+fn timed(rays: &[Ray], passes: usize, f: impl Fn(&[Ray]) -> Answers) -> (Answers, f64) {
     let _ = f(&rays[..rays.len().min(WARMUP_RAYS)]);
     let start = Instant::now();
     let answers = f(rays);
-    (answers, start.elapsed().as_secs_f64())
+    let mut fastest = start.elapsed().as_secs_f64();
+    for _ in 1..passes {
+        let start = Instant::now();
+        drop(f(rays));
+        fastest = fastest.min(start.elapsed().as_secs_f64());
+    }
+    (answers, fastest)
 }
 
 /// `n` indices spread evenly over `0..len` (all of them when `n >= len`). Camera rays come
@@ -345,11 +358,11 @@ fn bench_mesh(
     for batch in batches(options, &tree, mesh)? {
         let cx = RowContext { mesh: label, triangles: mesh.triangle_count(), batch: &batch, threads };
         let first = rows.len();
-        let reference = run_kdray(&cx, &tree, rows);
+        let reference = run_kdray(&cx, &tree, options.repeat, rows);
         rows.push(run_brute(&cx, &brute, &reference, options.brute_sample));
         for engine in &competitors {
             for query in [Query::Closest, Query::AnyHit] {
-                rows.push(run_engine(&cx, engine, query, &reference));
+                rows.push(run_engine(&cx, engine, query, options.repeat, &reference));
             }
         }
         fill_ratios(&mut rows[first..]);
@@ -359,11 +372,11 @@ fn bench_mesh(
 }
 
 /// Runs kdray's paths, pushes their rows and returns the reference closest hits.
-fn run_kdray(cx: &RowContext, tree: &KdTree, rows: &mut Vec<EngineRun>) -> Vec<Option<Hit>> {
+fn run_kdray(cx: &RowContext, tree: &KdTree, passes: usize, rows: &mut Vec<EngineRun>) -> Vec<Option<Hit>> {
     let rays = &cx.batch.rays;
     let mut reference: Vec<Option<Hit>> = Vec::new();
     for (i, path) in kdray_paths().into_iter().enumerate() {
-        let (answers, seconds) = timed(rays, |r| (path.run)(tree, r));
+        let (answers, seconds) = timed(rays, passes, |r| (path.run)(tree, r));
         let check = if i == 0 {
             let Answers::Closest(hits) = answers else { unreachable!("the first kdray path is the closest-hit one") };
             reference = hits;
@@ -391,12 +404,12 @@ fn run_brute(cx: &RowContext, brute: &BruteForce, reference: &[Option<Hit>], sam
     cx.row(name, Query::Closest, None, seconds, (sampled.len(), n, examples), Some(sampled.len()))
 }
 
-fn run_engine(cx: &RowContext, engine: &Engine, query: Query, reference: &[Option<Hit>]) -> EngineRun {
+fn run_engine(cx: &RowContext, engine: &Engine, query: Query, passes: usize, reference: &[Option<Hit>]) -> EngineRun {
     let rays = &cx.batch.rays;
     let e = engine.intersector.as_ref();
     let (answers, seconds) = match query {
-        Query::Closest => timed(rays, |r| Answers::Closest(e.intersect_all(r))),
-        Query::AnyHit => timed(rays, |r| Answers::AnyHit(e.occluded_all(r))),
+        Query::Closest => timed(rays, passes, |r| Answers::Closest(e.intersect_all(r))),
+        Query::AnyHit => timed(rays, passes, |r| Answers::AnyHit(e.occluded_all(r))),
     };
     let (n, examples) = compare(reference, &answers, None, Tolerance::Foreign);
     let name = match query {
