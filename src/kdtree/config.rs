@@ -70,9 +70,11 @@ pub const MAX_LEVELS: u32 = 64;
 pub struct BuildConfig {
     /// How candidate planes are chosen.
     pub strategy: Strategy,
-    /// Cost of visiting one internal node, relative to `cost_intersection`.
+    /// Cost of visiting one internal node, relative to `cost_intersection`. The default, 1.5
+    /// (a node step costs one and a half triangle tests), was measured for kdray's traversal;
+    /// `docs/build.md` has the numbers. pbrt's and the original specification's ratio is 1:80.
     pub cost_traversal: f32,
-    /// Cost of one ray/triangle test.
+    /// Cost of one ray/triangle test (default 1).
     pub cost_intersection: f32,
     /// Fraction of the intersection cost forgiven when a split cuts off empty space (0..1).
     pub empty_bonus: f32,
@@ -90,8 +92,8 @@ impl Default for BuildConfig {
     fn default() -> Self {
         BuildConfig {
             strategy: Strategy::Sah,
-            cost_traversal: 1.0,
-            cost_intersection: 80.0,
+            cost_traversal: 1.5,
+            cost_intersection: 1.0,
             empty_bonus: 0.2,
             max_depth: None,
             min_triangles: 1,
