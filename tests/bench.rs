@@ -55,6 +55,8 @@ fn bench_runs_every_engine_on_every_kind_and_kdray_matches_brute_force() {
         assert_eq!((any.query, any.compared, any.disagreements), (Query::AnyHit, 3000, 0));
         let brute = of_kind.iter().find(|r| r.engine.starts_with("brute force (sampled 300")).unwrap();
         assert_eq!((brute.sampled, brute.compared, brute.disagreements), (Some(300), 300, 0), "{kind}: {brute:?}");
+        // Every engine is timed `repeat` times (3 by default); brute force once.
+        assert!(of_kind.iter().all(|r| r.passes == if r.sampled.is_some() { 1 } else { 3 }), "{kind}");
         for r in &of_kind {
             assert!(r.mrays_per_s > 0.0 && r.kdray_ratio > 0.0, "{r:?}");
             assert!(serde_json::to_string(r).unwrap().contains("\"mrays_per_s\""));

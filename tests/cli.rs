@@ -222,6 +222,11 @@ fn bench_prints_one_json_row_per_engine_whatever_the_repeat() {
     assert_eq!(once.len(), thrice.len());
     for (a, b) in once.iter().zip(&thrice) {
         assert_eq!((&a["engine"], &a["disagreements"]), (&b["engine"], &b["disagreements"]));
+        let sampled = a["sampled"].is_u64();
+        assert_eq!(
+            (a["passes"].as_u64(), b["passes"].as_u64()),
+            if sampled { (Some(1), Some(1)) } else { (Some(1), Some(3)) }
+        );
     }
     let brute = thrice.iter().find(|r| r["engine"].as_str().unwrap().starts_with("brute force")).unwrap();
     assert_eq!((brute["compared"].as_u64(), brute["disagreements"].as_u64()), (Some(50), Some(0)));

@@ -112,8 +112,10 @@ pub struct EngineRun {
     pub threads: usize,
     /// Build seconds of the engine's acceleration structure (none for brute force).
     pub build_s: Option<f64>,
-    /// Seconds for the whole batch (extrapolated when `sampled`).
+    /// Seconds for the whole batch, the fastest of `passes` (extrapolated when `sampled`).
     pub seconds: f64,
+    /// Timed passes over the batch (brute force, the sampled engine, runs once).
+    pub passes: usize,
     /// Million rays per second.
     pub mrays_per_s: f64,
     /// kdray's Mrays/s for the same query divided by this engine's (above 1: kdray is faster).
@@ -294,6 +296,7 @@ struct RowContext<'a> {
     triangles: usize,
     batch: &'a Batch,
     threads: usize,
+    passes: usize,
 }
 
 impl RowContext<'_> {
@@ -317,6 +320,7 @@ impl RowContext<'_> {
             threads: self.threads,
             build_s,
             seconds,
+            passes: if sampled.is_some() { 1 } else { self.passes },
             mrays_per_s: rays as f64 / seconds.max(f64::MIN_POSITIVE) / 1e6,
             kdray_ratio: 1.0,
             single_ray_ratio: None,
@@ -356,13 +360,19 @@ fn bench_mesh(
     let competitors: Vec<Engine> =
         engines::COMPETITORS.iter().map(|(_, build)| build(mesh, threads)).collect::<Result<_>>()?;
     for batch in batches(options, &tree, mesh)? {
-        let cx = RowContext { mesh: label, triangles: mesh.triangle_count(), batch: &batch, threads };
+        let cx = RowContext {
+            mesh: label,
+            triangles: mesh.triangle_count(),
+            batch: &batch,
+            threads,
+            passes: options.repeat,
+        };
         let first = rows.len();
-        let reference = run_kdray(&cx, &tree, options.repeat, rows);
+        let reference = run_kdray(&cx, &tree, rows);
         rows.push(run_brute(&cx, &brute, &reference, options.brute_sample));
         for engine in &competitors {
             for query in [Query::Closest, Query::AnyHit] {
-                rows.push(run_engine(&cx, engine, query, options.repeat, &reference));
+                rows.push(run_engine(&cx, engine, query, &reference));
             }
         }
         fill_ratios(&mut rows[first..]);
@@ -372,11 +382,11 @@ fn bench_mesh(
 }
 
 /// Runs kdray's paths, pushes their rows and returns the reference closest hits.
-fn run_kdray(cx: &RowContext, tree: &KdTree, passes: usize, rows: &mut Vec<EngineRun>) -> Vec<Option<Hit>> {
+fn run_kdray(cx: &RowContext, tree: &KdTree, rows: &mut Vec<EngineRun>) -> Vec<Option<Hit>> {
     let rays = &cx.batch.rays;
     let mut reference: Vec<Option<Hit>> = Vec::new();
     for (i, path) in kdray_paths().into_iter().enumerate() {
-        let (answers, seconds) = timed(rays, passes, |r| (path.run)(tree, r));
+        let (answers, seconds) = timed(rays, cx.passes, |r| (path.run)(tree, r));
         let check = if i == 0 {
             let Answers::Closest(hits) = answers else { unreachable!("the first kdray path is the closest-hit one") };
             reference = hits;
@@ -404,12 +414,12 @@ fn run_brute(cx: &RowContext, brute: &BruteForce, reference: &[Option<Hit>], sam
     cx.row(name, Query::Closest, None, seconds, (sampled.len(), n, examples), Some(sampled.len()))
 }
 
-fn run_engine(cx: &RowContext, engine: &Engine, query: Query, passes: usize, reference: &[Option<Hit>]) -> EngineRun {
+fn run_engine(cx: &RowContext, engine: &Engine, query: Query, reference: &[Option<Hit>]) -> EngineRun {
     let rays = &cx.batch.rays;
     let e = engine.intersector.as_ref();
     let (answers, seconds) = match query {
-        Query::Closest => timed(rays, passes, |r| Answers::Closest(e.intersect_all(r))),
-        Query::AnyHit => timed(rays, passes, |r| Answers::AnyHit(e.occluded_all(r))),
+        Query::Closest => timed(rays, cx.passes, |r| Answers::Closest(e.intersect_all(r))),
+        Query::AnyHit => timed(rays, cx.passes, |r| Answers::AnyHit(e.occluded_all(r))),
     };
     let (n, examples) = compare(reference, &answers, None, Tolerance::Foreign);
     let name = match query {
@@ -792,6 +802,7 @@ mod tests {
             threads: 2,
             build_s: Some(0.5),
             seconds: 1000.0 / (mrays * 1e6),
+            passes: 1,
             mrays_per_s: mrays,
             kdray_ratio: 1.0,
             single_ray_ratio: None,
