@@ -365,7 +365,7 @@ fn bench_mesh(
             triangles: mesh.triangle_count(),
             batch: &batch,
             threads,
-            passes: options.repeat,
+            passes: options.repeat.max(1), // `timed` runs at least once
         };
         let first = rows.len();
         let reference = run_kdray(&cx, &tree, rows);
