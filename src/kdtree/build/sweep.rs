@@ -106,7 +106,7 @@ impl EventNode {
         }
         let n = self.prims.len();
         let events = &self.events[axis];
-        let area_parent = cell.surface_area();
+        let plane_cost = builder.cost.planes(cell, axis);
         let (mut n_left, mut n_right) = (0usize, n);
         let mut best: Option<Split> = None;
         let mut i = 0;
@@ -133,8 +133,7 @@ impl EventNode {
                     if !builder.admissible(n, nl, nr) {
                         continue;
                     }
-                    let (area_left, area_right) = cell.split_areas(axis, position);
-                    let cost = builder.cost.split(area_parent, area_left, area_right, nl, nr);
+                    let cost = plane_cost.at(position, nl, nr);
                     if best.is_none_or(|b| cost < b.cost) {
                         best = Some(Split { axis, position, cost, planar_left, n_left: nl, n_right: nr });
                     }
@@ -280,10 +279,13 @@ fn split_events(events: &[Event], part: &Partition, axis: Axis) -> (Vec<Event>, 
         // (straddlers get fresh events below): no unpredictable branch per event. A write that
         // is not kept (renumbered with `ABSENT`, so meaningless) is overwritten by the next
         // one or cut off by the truncation below.
+        // SAFETY (both writes): a child has at most two events per reference it holds, and a
+        // count only grows for an event of a reference the child holds, so before any write
+        // it is at most `2 * len`, and both lists have `2 * len + 1` slots.
         let [l, r] = part.index[e.prim()];
-        left[n_left] = e.with_prim(l);
+        unsafe { *left.get_unchecked_mut(n_left) = e.with_prim(l) };
         n_left += (r == ABSENT) as usize;
-        right[n_right] = e.with_prim(r);
+        unsafe { *right.get_unchecked_mut(n_right) = e.with_prim(r) };
         n_right += (l == ABSENT) as usize;
     }
     left.truncate(n_left);
