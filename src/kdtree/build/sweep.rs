@@ -67,6 +67,40 @@ fn from_ordered_bits(bits: u32) -> f32 {
     f32::from_bits(if bits >> 31 == 1 { bits & 0x7fff_ffff } else { !bits })
 }
 
+/// Sorts events that were pushed in increasing reference order, as [`EventNode::new`] pushes
+/// them: a stable radix sort on the position and kind bits alone (three passes over 34 bits)
+/// leaves each key's events in reference order, which is the order of the whole word. This
+/// is the only sort of whole event lists in the build; a comparison sort took three times as
+/// long.
+fn sort_in_reference_order(events: Vec<Event>) -> Vec<Event> {
+    const DIGITS: [(u64, u64); 3] = [(Event::PRIM_BITS, 12), (Event::PRIM_BITS + 12, 11), (Event::PRIM_BITS + 23, 11)];
+    debug_assert!(events.windows(2).all(|w| w[0].prim() <= w[1].prim()));
+    let mut counts = [vec![0usize; 1 << 12], vec![0usize; 1 << 11], vec![0usize; 1 << 11]];
+    for e in &events {
+        for ((shift, bits), count) in DIGITS.iter().zip(&mut counts) {
+            count[((e.0 >> shift) & ((1 << bits) - 1)) as usize] += 1;
+        }
+    }
+    let mut from = events;
+    let mut to = vec![Event(0); from.len()];
+    for ((shift, bits), count) in DIGITS.iter().zip(&mut counts) {
+        if count.contains(&from.len()) {
+            continue; // every event has the same digit here: the pass would not move anything
+        }
+        let mut next = 0;
+        for c in count.iter_mut() {
+            (*c, next) = (next, next + *c);
+        }
+        for &e in &from {
+            let slot = &mut count[((e.0 >> shift) & ((1 << bits) - 1)) as usize];
+            to[*slot] = e;
+            *slot += 1;
+        }
+        std::mem::swap(&mut from, &mut to);
+    }
+    from
+}
+
 /// The events of one reference box on one axis.
 fn push_events(out: &mut Vec<Event>, bounds: &Aabb, axis: Axis, prim: u32) {
     let (lo, hi) = (bounds.min[axis], bounds.max[axis]);
@@ -92,8 +126,7 @@ impl EventNode {
             for (i, p) in prims.iter().enumerate() {
                 push_events(&mut ev, &p.bounds, axis, i as u32);
             }
-            ev.par_sort_unstable();
-            ev
+            sort_in_reference_order(ev)
         });
         EventNode { prims, events }
     }
@@ -328,6 +361,33 @@ fn merge_into(kept: &mut Vec<Event>, fresh: &[Event]) {
 mod tests {
     use super::*;
     use crate::geometry::Vec3;
+
+    #[test]
+    fn root_sort_equals_sorting_the_words() {
+        let mut seed = 987654321u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 33) as u32
+        };
+        // Few distinct positions (many ties broken by kind and reference), a wide range of
+        // magnitudes and signs, and one list where every event shares its top digits.
+        let positions: [Box<dyn Fn(u32) -> f32>; 3] = [
+            Box::new(|r| (r % 7) as f32 - 3.0),
+            Box::new(|r| f32::from_bits(r & 0x7f7f_ffff) * if r & 1 == 0 { 1.0 } else { -1.0 }),
+            Box::new(|r| 1.0 + (r % 1000) as f32 * 1e-6),
+        ];
+        for position in &positions {
+            let mut events = Vec::new();
+            for prim in 0..5000 {
+                let r = next();
+                let kind = [END, PLANAR, START][(r % 3) as usize];
+                events.push(Event::new(position(next()), kind, prim));
+            }
+            let mut expected = events.clone();
+            expected.sort_unstable();
+            assert_eq!(sort_in_reference_order(events), expected);
+        }
+    }
 
     #[test]
     fn merge_into_equals_sorting_the_concatenation() {
