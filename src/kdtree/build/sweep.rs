@@ -10,8 +10,7 @@
 //! root, so the whole build is O(N log N). `docs/build.md` explains the details.
 
 use super::{Builder, NodeWork, Prim, Split, sides};
-use crate::geometry::{AXES, Aabb, Axis, Triangle};
-use rayon::prelude::*;
+use crate::geometry::{Aabb, Axis, Triangle};
 
 const END: u64 = 0;
 const PLANAR: u64 = 1;
@@ -205,14 +204,17 @@ impl Side {
 
 /// `f(axis)` for the three axes, in parallel for big nodes.
 fn map_axes<T: Send>(n: usize, f: impl Fn(Axis) -> T + Sync) -> [T; 3] {
+    map_axes_with(n, [(); 3], |axis, ()| f(axis))
+}
+
+/// `f(axis, input[axis])` for the three axes, in parallel for big nodes.
+fn map_axes_with<A: Send, T: Send>(n: usize, inputs: [A; 3], f: impl Fn(Axis, A) -> T + Sync) -> [T; 3] {
+    let [x, y, z] = inputs;
     if n >= PARALLEL_AXES_MIN {
-        let mut v: Vec<T> = AXES.into_par_iter().map(&f).collect();
-        let z = v.pop().unwrap();
-        let y = v.pop().unwrap();
-        let x = v.pop().unwrap();
+        let (x, (y, z)) = rayon::join(|| f(0, x), || rayon::join(|| f(1, y), || f(2, z)));
         [x, y, z]
     } else {
-        AXES.map(f)
+        [f(0, x), f(1, y), f(2, z)]
     }
 }
 
@@ -289,7 +291,8 @@ impl NodeWork for EventNode {
             }
             part.index.push(index);
         }
-        let [(lx, rx), (ly, ry), (lz, rz)] = map_axes(n, |axis| split_events(&self.events[axis], &part, axis));
+        let [(lx, rx), (ly, ry), (lz, rz)] =
+            map_axes_with(n, self.events, |axis, events| split_events(events, &part, axis));
         (EventNode { prims: part.left, events: [lx, ly, lz] }, EventNode { prims: part.right, events: [rx, ry, rz] })
     }
 
@@ -301,26 +304,33 @@ impl NodeWork for EventNode {
 /// The sorted events of both children on one axis: one-sided references keep their events
 /// (renumbered, order unchanged); straddlers get fresh events from their clipped boxes,
 /// sorted and merged in.
-fn split_events(events: &[Event], part: &Partition, axis: Axis) -> (Vec<Event>, Vec<Event>) {
-    // Room for every event of each child (at most two per reference), so the straddlers' fresh
-    // events merge in place, plus the one slot the loop below may write past the last event.
-    let mut left = vec![Event(0); part.left.len() * 2 + 1];
+///
+/// The left child's events are written over the parent's, in place: the write position never
+/// passes the read position, and the left child never has more events than the parent (a
+/// straddler's clipped box has at most as many events on an axis as its box had), so the
+/// parent's list is room enough and the hot loop writes to lines it has just read.
+fn split_events(mut events: Vec<Event>, part: &Partition, axis: Axis) -> (Vec<Event>, Vec<Event>) {
+    // Room for every event of the right child (at most two per reference), so the straddlers'
+    // fresh events merge in place, plus the one slot the loop below may write past the last.
     let mut right = vec![Event(0); part.right.len() * 2 + 1];
     let (mut n_left, mut n_right) = (0, 0);
-    for &e in events {
+    for i in 0..events.len() {
+        let e = events[i];
         // Every event is written to both lists and kept only where its reference goes alone
         // (straddlers get fresh events below): no unpredictable branch per event. A write that
         // is not kept (renumbered with `ABSENT`, so meaningless) is overwritten by the next
         // one or cut off by the truncation below.
-        // SAFETY (both writes): a child has at most two events per reference it holds, and a
-        // count only grows for an event of a reference the child holds, so before any write
-        // it is at most `2 * len`, and both lists have `2 * len + 1` slots.
         let [l, r] = part.index[e.prim()];
-        unsafe { *left.get_unchecked_mut(n_left) = e.with_prim(l) };
+        // SAFETY: `n_left <= i`, since it grows by at most one per event read.
+        unsafe { *events.get_unchecked_mut(n_left) = e.with_prim(l) };
         n_left += (r == ABSENT) as usize;
+        // SAFETY: the right child has at most two events per reference it holds, and
+        // `n_right` only grows for an event of a reference it holds, so before any write it is
+        // at most `2 * len`, and the list has `2 * len + 1` slots.
         unsafe { *right.get_unchecked_mut(n_right) = e.with_prim(r) };
         n_right += (l == ABSENT) as usize;
     }
+    let mut left = events;
     left.truncate(n_left);
     right.truncate(n_right);
     let mut fresh = Vec::with_capacity(part.straddlers.len() * 2);
