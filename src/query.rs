@@ -2,7 +2,7 @@
 
 use crate::brute::BruteForce;
 use crate::geometry::{Hit, Ray, Triangle};
-use crate::kdtree::KdTree;
+use crate::kdtree::{KdTree, ScatteredChooser};
 use rayon::prelude::*;
 
 /// Rays handed to one rayon task: large enough to amortize scheduling, small enough to
@@ -119,6 +119,21 @@ impl Intersector for KdTree {
     /// Packets and interleaved rays, as [`Intersector::closest_hits`].
     fn first_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
         self.first_hit_stream(rays, out);
+    }
+    /// Packets for coherent groups; the scattered rays interleaved or one by one, whichever
+    /// the batch's first runs find faster (the answers are the same either way).
+    fn intersect_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
+        let chooser = ScatteredChooser::for_batch(rays.len());
+        map_ray_runs(rays, |r, out| self.intersect_run(r, out, chooser.as_ref()))
+    }
+    /// As [`Intersector::intersect_all`], each ray stopping at its first hit.
+    fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
+        self.first_hit_all(rays).iter().map(Option::is_some).collect()
+    }
+    /// As [`Intersector::intersect_all`], each ray stopping at its first hit.
+    fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
+        let chooser = ScatteredChooser::for_batch(rays.len());
+        map_ray_runs(rays, |r, out| self.first_hit_run(r, out, chooser.as_ref()))
     }
     fn triangle(&self, index: u32) -> Option<Triangle> {
         self.triangles().get(index as usize).copied()

@@ -19,7 +19,8 @@ fn packets_equal_single_rays_and_brute_force_on_the_bunny() {
     let (mesh, tree) = bunny();
     let oracle = BruteForce::new(&mesh);
     for kind in [RayKind::Camera, RayKind::Random, RayKind::Diffuse] {
-        let rays = generate(kind, &tree, &mesh.bounds(), 40_001, 3).unwrap();
+        // Enough rays for the batch queries to time both ways of tracing scattered rays.
+        let rays = generate(kind, &tree, &mesh.bounds(), 70_001, 3).unwrap();
         let single: Vec<_> = rays.iter().map(|r| tree.intersect(r)).collect();
         let occluded: Vec<_> = rays.iter().map(|r| tree.occluded(r)).collect();
         assert!(tree.intersect_all(&rays) == single, "{kind}: packet closest hits differ from single-ray ones");

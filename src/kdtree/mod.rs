@@ -27,6 +27,7 @@ pub use cost::SahCost;
 pub use node::Node;
 pub use packet::{PACKET_SIZE, is_coherent};
 pub use stats::TreeStats;
+pub(crate) use stream::ScatteredChooser;
 pub use traverse::QueryStats;
 
 use crate::geometry::{Aabb, Triangle};

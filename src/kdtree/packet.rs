@@ -8,12 +8,14 @@
 //! axis, so that the triangle test uses one axis permutation; and nearly the same origin and
 //! direction, so that they visit nearly the same nodes. `intersect_packet` answers other groups
 //! ray by ray; the batch queries (`intersect_stream` and friends) send groups of unrelated rays
-//! to the interleaved tracer of `stream.rs` instead, and only groups of alike rays ray by ray.
+//! to the interleaved tracer of `stream.rs` instead (or, in a large batch, one by one where
+//! timing finds that faster), and only groups of alike rays ray by ray.
 //!
 //! Every lane performs exactly the floating-point operations of the single-ray path
 //! ([`KdTree::intersect`]) in the same order, with the same error padding, so a packet returns
 //! bit-identical hits; the tests check that on every ray they run.
 
+use super::stream::ScatteredChooser;
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node};
 use crate::geometry::{Hit, Ray, Triangle, axis_permutation, intersect_in_f64, undecided_in_f32};
@@ -211,6 +213,28 @@ impl KdTree {
 
     /// Packets for the coherent groups, the interleaved tracer for the rest.
     fn stream<const ANY_HIT: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
+        self.stream_choosing::<ANY_HIT>(rays, out, None);
+    }
+
+    /// [`KdTree::intersect_stream`] for one run of a batch: the scattered rays are traced the
+    /// way `chooser` finds faster over the batch's runs (interleaved without one).
+    pub(crate) fn intersect_run(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
+        self.stream_choosing::<false>(rays, out, chooser);
+    }
+
+    /// [`KdTree::first_hit_stream`] for one run of a batch, as [`KdTree::intersect_run`].
+    pub(crate) fn first_hit_run(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
+        self.stream_choosing::<true>(rays, out, chooser);
+    }
+
+    /// Packets for the coherent groups, alike rays one by one, and the scattered rest
+    /// interleaved, or the way `chooser` picks.
+    fn stream_choosing<const ANY_HIT: bool>(
+        &self,
+        rays: &[Ray],
+        out: &mut [Option<Hit>],
+        chooser: Option<&ScatteredChooser>,
+    ) {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
         let mut others = Vec::with_capacity(rays.len());
         for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
@@ -229,7 +253,10 @@ impl KdTree {
             }
         }
         others.extend(rays.len() - rays.len() % PACKET_SIZE..rays.len());
-        self.trace_interleaved::<ANY_HIT>(rays, others, out);
+        match chooser {
+            Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out),
+            None => self.trace_interleaved::<ANY_HIT>(rays, others, out),
+        }
     }
 
     /// The packet traversal loop: the single-ray loop of `traverse.rs` with a mask of the rays

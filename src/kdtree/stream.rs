@@ -6,10 +6,16 @@
 //! goes to next, then moves on to the next ray, so by the time a ray's turn comes back its node
 //! has arrived. Each ray still takes exactly the single-ray path's decisions, in the same order,
 //! so the answers are bit-identical.
+//!
+//! Interleaving is not always faster: when the walks stay in the cache its own work shows. A
+//! large batch therefore times both ways on its own rays and keeps the faster
+//! ([`ScatteredChooser`]).
 
 use super::KdTree;
 use super::traverse::{Silent, Walk, prefetch};
 use crate::geometry::{Hit, Ray};
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::time::Instant;
 
 /// Rays in flight at once: enough loads outstanding to cover a memory round trip (8, 12, 16
 /// and 32 measured on the dragon; 12 to 32 within noise of each other, 4 clearly slower).
@@ -79,5 +85,163 @@ impl KdTree {
             out[i] = None;
         }
         None
+    }
+}
+
+/// How a run of scattered rays (those that make no packet) is traced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Scattered {
+    /// The interleaved tracer above.
+    Interleaved,
+    /// One ray after the other, each to its end.
+    OneByOne,
+}
+
+/// Runs each way of tracing is timed on before the faster one is chosen.
+const PROBE_RUNS: u64 = 2;
+/// After the probes, one run in this many takes the slower way, so a batch whose rays change
+/// along the way can change its choice.
+const RECHECK_EVERY: u64 = 128;
+/// Batches with fewer rays than this are traced interleaved without timing: the probes of the
+/// slower way would cost more than choosing can gain.
+pub(crate) const CHOOSING_MIN_RAYS: usize = 64 * 1024;
+/// Runs with fewer scattered rays than this are not timed (too short to say much).
+const TIMED_MIN_RAYS: usize = 64;
+
+/// Chooses, for the runs of one batch query, the faster way to trace scattered rays, by
+/// timing both on the batch's own rays. Interleaving hides the cache misses of rays whose
+/// nodes are not in the cache, but costs work of its own: on this project's machine it was
+/// 1.5-2.6x faster than one ray at a time on the dragon's scattered rays and 0.8x as fast on
+/// the conference room's diffuse rays, whose short walks stay in the cache, and which side a
+/// batch falls on depends on the machine as much as on the scene. Both ways give the same
+/// answers, bit for bit, so the choice changes only the speed.
+#[derive(Debug, Default)]
+pub(crate) struct ScatteredChooser {
+    /// Per way: nanoseconds, rays and runs timed.
+    nanos: [AtomicU64; 2],
+    rays: [AtomicU64; 2],
+    runs: [AtomicU64; 2],
+    picks: AtomicU64,
+}
+
+impl ScatteredChooser {
+    const WAYS: [Scattered; 2] = [Scattered::Interleaved, Scattered::OneByOne];
+
+    /// A chooser for a batch of `rays` rays, or none when the batch is too small to be worth
+    /// timing (see [`CHOOSING_MIN_RAYS`]).
+    pub(crate) fn for_batch(rays: usize) -> Option<ScatteredChooser> {
+        (rays >= CHOOSING_MIN_RAYS).then(ScatteredChooser::default)
+    }
+
+    /// The way to trace the next run: each way in turn until both have been timed
+    /// [`PROBE_RUNS`] times, then the faster, with the slower now and then.
+    pub(super) fn pick(&self) -> Scattered {
+        let runs = self.runs.each_ref().map(|r| r.load(Relaxed));
+        if runs.iter().any(|&r| r < PROBE_RUNS) {
+            return if runs[0] <= runs[1] { Scattered::Interleaved } else { Scattered::OneByOne };
+        }
+        let per_ray = [0, 1].map(|w| self.nanos[w].load(Relaxed) as f64 / self.rays[w].load(Relaxed).max(1) as f64);
+        let (faster, slower) = if per_ray[0] <= per_ray[1] { (0, 1) } else { (1, 0) };
+        let pick = self.picks.fetch_add(1, Relaxed);
+        Self::WAYS[if pick % RECHECK_EVERY == RECHECK_EVERY - 1 { slower } else { faster }]
+    }
+
+    /// Traces `rays[i]` for every `i` in `which` the way [`ScatteredChooser::pick`] says, and
+    /// times it.
+    pub(super) fn trace<const ANY_HIT: bool>(
+        &self,
+        tree: &KdTree,
+        rays: &[Ray],
+        which: &[usize],
+        out: &mut [Option<Hit>],
+    ) {
+        let way = self.pick();
+        let start = Instant::now();
+        tree.trace_scattered::<ANY_HIT>(way, rays, which, out);
+        if which.len() >= TIMED_MIN_RAYS {
+            self.record(way, start.elapsed().as_nanos() as u64, which.len());
+        }
+    }
+
+    /// Counts a timed run of `rays` rays traced `way` in `nanos` nanoseconds.
+    fn record(&self, way: Scattered, nanos: u64, rays: usize) {
+        let w = way as usize;
+        self.nanos[w].fetch_add(nanos, Relaxed);
+        self.rays[w].fetch_add(rays as u64, Relaxed);
+        self.runs[w].fetch_add(1, Relaxed);
+    }
+}
+
+impl KdTree {
+    /// Answers `rays[i]` for every `i` in `which` into `out[i]`, traced `way`.
+    pub(super) fn trace_scattered<const ANY_HIT: bool>(
+        &self,
+        way: Scattered,
+        rays: &[Ray],
+        which: &[usize],
+        out: &mut [Option<Hit>],
+    ) {
+        match way {
+            Scattered::Interleaved => self.trace_interleaved::<ANY_HIT>(rays, which.iter().copied(), out),
+            Scattered::OneByOne => {
+                for &i in which {
+                    out[i] = self.trace_single::<ANY_HIT>(&rays[i]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Triangle, Vec3};
+    use crate::kdtree::BuildConfig;
+    use crate::mesh::Mesh;
+
+    #[test]
+    fn the_chooser_probes_both_ways_then_keeps_the_faster_and_rechecks_the_other() {
+        let chooser = ScatteredChooser::default();
+        for _ in 0..PROBE_RUNS {
+            for way in [Scattered::Interleaved, Scattered::OneByOne] {
+                assert_eq!(chooser.pick(), way, "probes alternate, the way with fewer runs first");
+                let nanos = if way == Scattered::OneByOne { 50_000 } else { 90_000 };
+                chooser.record(way, nanos, 1000);
+            }
+        }
+        let picks: Vec<Scattered> = (0..2 * RECHECK_EVERY).map(|_| chooser.pick()).collect();
+        let slower = picks.iter().filter(|&&w| w == Scattered::Interleaved).count();
+        assert_eq!(slower, 2, "one recheck of the slower way per {RECHECK_EVERY} picks");
+        assert!(ScatteredChooser::for_batch(CHOOSING_MIN_RAYS - 1).is_none());
+    }
+
+    #[test]
+    fn both_ways_give_the_single_ray_answers() {
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut point = || Vec3::new(next(), next(), next());
+        let triangles: Vec<Triangle> = (0..300)
+            .map(|_| {
+                let a = point();
+                Triangle::new(a, a + 0.2 * point(), a + 0.2 * point())
+            })
+            .collect();
+        let tree = KdTree::build(&Mesh::from_triangles(&triangles).unwrap(), &BuildConfig::default());
+        let rays: Vec<Ray> = (0..500).map(|_| Ray::new(point() * 2.0 - 0.5, point() - 0.5)).collect();
+        let which: Vec<usize> = (0..rays.len()).filter(|i| i % 3 != 1).collect();
+        for way in [Scattered::Interleaved, Scattered::OneByOne] {
+            let mut closest = vec![None; rays.len()];
+            tree.trace_scattered::<false>(way, &rays, &which, &mut closest);
+            let mut first = vec![None; rays.len()];
+            tree.trace_scattered::<true>(way, &rays, &which, &mut first);
+            for i in 0..rays.len() {
+                let wanted = which.contains(&i);
+                assert_eq!(closest[i], if wanted { tree.intersect(&rays[i]) } else { None }, "{way:?}, ray {i}");
+                assert_eq!(first[i], if wanted { tree.first_hit(&rays[i]) } else { None }, "{way:?}, ray {i}");
+            }
+        }
     }
 }

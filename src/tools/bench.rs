@@ -147,8 +147,9 @@ struct KdrayPath {
 }
 
 /// kdray's query paths, in order; the first is the reference every engine is checked against.
-/// "kdray" is the default path (`kdray trace`, [`KdTree::intersect_stream`]): packets of four
-/// where rays are coherent, the other rays interleaved; "kdray single-ray" traces every ray
+/// "kdray" is the default path (`kdray trace`, `intersect_all`): packets of four where rays
+/// are coherent, the other rays interleaved or one by one, whichever the batch's first runs
+/// find faster; "kdray single-ray" traces every ray
 /// alone with [`KdTree::intersect`].
 fn kdray_paths() -> Vec<KdrayPath> {
     vec![
