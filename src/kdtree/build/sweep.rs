@@ -69,8 +69,9 @@ fn from_ordered_bits(bits: u32) -> f32 {
 /// Sorts events that were pushed in increasing reference order, as [`EventNode::new`] pushes
 /// them: a stable radix sort on the position and kind bits alone (three passes over 34 bits)
 /// leaves each key's events in reference order, which is the order of the whole word. This
-/// is the only sort of whole event lists in the build; a comparison sort took three times as
-/// long.
+/// is the only sort of whole event lists in the build; rayon's comparison sort took about 1.6
+/// times as long on one thread. (Counting and moving in parallel chunks did not help: with
+/// the three axes already sorted at once, the passes are bound by memory bandwidth.)
 fn sort_in_reference_order(events: Vec<Event>) -> Vec<Event> {
     const DIGITS: [(u64, u64); 3] = [(Event::PRIM_BITS, 12), (Event::PRIM_BITS + 12, 11), (Event::PRIM_BITS + 23, 11)];
     debug_assert!(events.windows(2).all(|w| w[0].prim() <= w[1].prim()));
