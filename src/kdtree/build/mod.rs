@@ -179,11 +179,4 @@ impl<'a> Builder<'a> {
         }
         n_left < n && n_right < n
     }
-
-    /// SAH cost of splitting `cell` at `axis = position` with these counts.
-    #[inline]
-    pub fn split_cost(&self, cell: &Aabb, axis: Axis, position: f32, n_left: usize, n_right: usize) -> f64 {
-        let (left, right) = cell.split_areas(axis, position);
-        self.cost.split(cell.surface_area(), left, right, n_left, n_right)
-    }
 }

@@ -111,6 +111,7 @@ fn best_split(builder: &Builder, cell: &Aabb, prims: &[Prim], candidates: Candid
             continue;
         }
         let profile = AxisProfile::new(prims, axis);
+        let plane_cost = builder.cost.planes(cell, axis);
         let mut consider = |s: f32| {
             if !(lo < s && s < hi) {
                 return;
@@ -119,7 +120,7 @@ fn best_split(builder: &Builder, cell: &Aabb, prims: &[Prim], candidates: Candid
             if !builder.admissible(n, nl, nr) {
                 return;
             }
-            let cost = builder.split_cost(cell, axis, s, nl, nr);
+            let cost = plane_cost.at(s, nl, nr);
             if best.is_none_or(|b| cost < b.cost) {
                 best = Some(Split { axis, position: s, cost, planar_left: true, n_left: nl, n_right: nr });
             }
