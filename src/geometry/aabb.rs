@@ -88,17 +88,19 @@ impl Aabb {
     }
 
     /// Surface areas of the two halves cut by the plane `axis = position`, without building
-    /// them (the inner loop of the split search calls this for every candidate).
+    /// them. To score many planes of one axis, take [`Aabb::plane_areas`] once instead.
     #[inline]
     pub fn split_areas(&self, axis: Axis, position: f32) -> (f64, f64) {
+        self.plane_areas(axis).at(position)
+    }
+
+    /// The areas of the halves cut by planes across `axis`, with everything that does not
+    /// depend on the plane worked out once (the split searches score every candidate plane).
+    #[inline]
+    pub fn plane_areas(&self, axis: Axis) -> PlaneAreas {
         let e = self.extent();
-        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-        let (eu, ev) = (e[u] as f64, e[v] as f64);
-        let cap = eu * ev;
-        let ring = eu + ev;
-        let left = (position as f64 - self.min[axis] as f64).max(0.0);
-        let right = (self.max[axis] as f64 - position as f64).max(0.0);
-        (2.0 * (cap + left * ring), 2.0 * (cap + right * ring))
+        let (eu, ev) = (e[(axis + 1) % 3] as f64, e[(axis + 2) % 3] as f64);
+        PlaneAreas { cap: eu * ev, ring: eu + ev, lo: self.min[axis] as f64, hi: self.max[axis] as f64 }
     }
 
     /// The two halves of the box cut by the plane `axis = position`.
@@ -131,5 +133,33 @@ impl Aabb {
 impl Default for Aabb {
     fn default() -> Self {
         Aabb::EMPTY
+    }
+}
+
+/// The halves' areas for planes across one axis of a box (from [`Aabb::plane_areas`]).
+///
+/// ```
+/// use kdray::geometry::{Aabb, Vec3};
+/// let b = Aabb::new(Vec3::ZERO, Vec3::new(2.0, 1.0, 1.0));
+/// assert_eq!(b.plane_areas(0).at(1.0), (6.0, 6.0)); // two unit cubes
+/// assert_eq!(b.plane_areas(0).at(1.0), b.split_areas(0, 1.0));
+/// ```
+#[derive(Clone, Copy, Debug)]
+pub struct PlaneAreas {
+    /// Area of one face parallel to the planes, and half its perimeter.
+    cap: f64,
+    ring: f64,
+    lo: f64,
+    hi: f64,
+}
+
+impl PlaneAreas {
+    /// Surface areas of the two halves cut by the plane at `position`.
+    #[inline(always)]
+    pub fn at(&self, position: f32) -> (f64, f64) {
+        let p = position as f64;
+        let left = (p - self.lo).max(0.0);
+        let right = (self.hi - p).max(0.0);
+        (2.0 * (self.cap + left * self.ring), 2.0 * (self.cap + right * self.ring))
     }
 }

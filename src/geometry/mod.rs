@@ -6,7 +6,7 @@ mod aabb;
 mod ray;
 mod triangle;
 
-pub use aabb::Aabb;
+pub use aabb::{Aabb, PlaneAreas};
 pub use glam::Vec3;
 pub use ray::{Hit, Ray};
 pub(crate) use triangle::axis_permutation;

@@ -1,7 +1,7 @@
 //! The surface-area heuristic: the one place where split and leaf costs are computed.
 
 use super::BuildConfig;
-use crate::geometry::{Aabb, Axis};
+use crate::geometry::{Aabb, Axis, PlaneAreas};
 
 /// SAH cost constants taken from a [`BuildConfig`].
 ///
@@ -53,16 +53,7 @@ impl SahCost {
     /// The cost of splitting `cell` on `axis`, ready to score many planes: everything that does
     /// not depend on the plane is worked out once.
     pub(crate) fn planes(&self, cell: &Aabb, axis: Axis) -> PlaneCost {
-        let e = cell.extent();
-        let (eu, ev) = (e[(axis + 1) % 3] as f64, e[(axis + 2) % 3] as f64);
-        PlaneCost {
-            sah: *self,
-            cap: eu * ev,
-            ring: eu + ev,
-            lo: cell.min[axis] as f64,
-            hi: cell.max[axis] as f64,
-            inv_parent: 1.0 / cell.surface_area(),
-        }
+        PlaneCost { sah: *self, areas: cell.plane_areas(axis), inv_parent: 1.0 / cell.surface_area() }
     }
 
     /// Traversal cost constant.
@@ -77,11 +68,7 @@ impl SahCost {
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct PlaneCost {
     sah: SahCost,
-    /// Area of the face parallel to the plane, and half the perimeter of that face.
-    cap: f64,
-    ring: f64,
-    lo: f64,
-    hi: f64,
+    areas: PlaneAreas,
     inv_parent: f64,
 }
 
@@ -89,9 +76,7 @@ impl PlaneCost {
     /// Cost of the split at `position` with these counts on each side.
     #[inline(always)]
     pub fn at(&self, position: f32, n_left: usize, n_right: usize) -> f64 {
-        let p = position as f64;
-        let area_left = 2.0 * (self.cap + (p - self.lo).max(0.0) * self.ring);
-        let area_right = 2.0 * (self.cap + (self.hi - p).max(0.0) * self.ring);
+        let (area_left, area_right) = self.areas.at(position);
         self.sah.split_scaled(self.inv_parent, area_left, area_right, n_left, n_right)
     }
 }

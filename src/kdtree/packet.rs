@@ -15,7 +15,7 @@
 //! ([`KdTree::intersect`]) in the same order, with the same error padding, so a packet returns
 //! bit-identical hits; the tests check that on every ray they run.
 
-use super::stream::ScatteredChooser;
+use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node};
 use crate::geometry::{Hit, Ray, Triangle, axis_permutation, intersect_in_f64, undecided_in_f32};
@@ -194,13 +194,13 @@ impl KdTree {
     /// each coherent group of four consecutive rays is traced as a packet, and all the other
     /// rays are traced interleaved, several at a time, to hide memory latency.
     pub fn intersect_stream(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
-        self.stream::<false>(rays, out);
+        self.stream::<false>(rays, out, None);
     }
 
     /// [`KdTree::intersect_stream`] for any-hit queries.
     pub fn occluded_stream(&self, rays: &[Ray], out: &mut [bool]) {
         let mut hits = vec![None; rays.len()];
-        self.stream::<true>(rays, &mut hits);
+        self.stream::<true>(rays, &mut hits, None);
         for (o, h) in out.iter_mut().zip(&hits) {
             *o = h.is_some();
         }
@@ -208,33 +208,23 @@ impl KdTree {
 
     /// [`KdTree::intersect_stream`] for [`KdTree::first_hit`].
     pub fn first_hit_stream(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
-        self.stream::<true>(rays, out);
-    }
-
-    /// Packets for the coherent groups, the interleaved tracer for the rest.
-    fn stream<const ANY_HIT: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
-        self.stream_choosing::<ANY_HIT>(rays, out, None);
+        self.stream::<true>(rays, out, None);
     }
 
     /// [`KdTree::intersect_stream`] for one run of a batch: the scattered rays are traced the
     /// way `chooser` finds faster over the batch's runs (interleaved without one).
     pub(crate) fn intersect_run(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
-        self.stream_choosing::<false>(rays, out, chooser);
+        self.stream::<false>(rays, out, chooser);
     }
 
     /// [`KdTree::first_hit_stream`] for one run of a batch, as [`KdTree::intersect_run`].
     pub(crate) fn first_hit_run(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
-        self.stream_choosing::<true>(rays, out, chooser);
+        self.stream::<true>(rays, out, chooser);
     }
 
     /// Packets for the coherent groups, alike rays one by one, and the scattered rest
     /// interleaved, or the way `chooser` picks.
-    fn stream_choosing<const ANY_HIT: bool>(
-        &self,
-        rays: &[Ray],
-        out: &mut [Option<Hit>],
-        chooser: Option<&ScatteredChooser>,
-    ) {
+    fn stream<const ANY_HIT: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
         let mut others = Vec::with_capacity(rays.len());
         for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
@@ -255,7 +245,7 @@ impl KdTree {
         others.extend(rays.len() - rays.len() % PACKET_SIZE..rays.len());
         match chooser {
             Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out),
-            None => self.trace_interleaved::<ANY_HIT>(rays, others, out),
+            None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out),
         }
     }
 

@@ -75,15 +75,16 @@ fn from_ordered_bits(bits: u32) -> f32 {
 fn sort_in_reference_order(events: Vec<Event>) -> Vec<Event> {
     const DIGITS: [(u64, u64); 3] = [(Event::PRIM_BITS, 12), (Event::PRIM_BITS + 12, 11), (Event::PRIM_BITS + 23, 11)];
     debug_assert!(events.windows(2).all(|w| w[0].prim() <= w[1].prim()));
-    let mut counts = [vec![0usize; 1 << 12], vec![0usize; 1 << 11], vec![0usize; 1 << 11]];
+    let digit = |e: &Event, (shift, bits): (u64, u64)| ((e.0 >> shift) & ((1 << bits) - 1)) as usize;
+    let mut counts = DIGITS.map(|(_, bits)| vec![0usize; 1 << bits]);
     for e in &events {
-        for ((shift, bits), count) in DIGITS.iter().zip(&mut counts) {
-            count[((e.0 >> shift) & ((1 << bits) - 1)) as usize] += 1;
+        for (d, count) in DIGITS.into_iter().zip(&mut counts) {
+            count[digit(e, d)] += 1;
         }
     }
     let mut from = events;
     let mut to = vec![Event(0); from.len()];
-    for ((shift, bits), count) in DIGITS.iter().zip(&mut counts) {
+    for (d, count) in DIGITS.into_iter().zip(&mut counts) {
         if count.contains(&from.len()) {
             continue; // every event has the same digit here: the pass would not move anything
         }
@@ -92,7 +93,7 @@ fn sort_in_reference_order(events: Vec<Event>) -> Vec<Event> {
             (*c, next) = (next, next + *c);
         }
         for &e in &from {
-            let slot = &mut count[((e.0 >> shift) & ((1 << bits) - 1)) as usize];
+            let slot = &mut count[digit(&e, d)];
             to[*slot] = e;
             *slot += 1;
         }
