@@ -50,6 +50,10 @@ pub struct KdTree {
     bounds: Vec<Aabb>,
     indices: Vec<u32>,
     triangles: Vec<Triangle>,
+    /// `leaf_triangles[k]` is the triangle `indices[k]` names, with that index: the leaves'
+    /// triangles in leaf order, so a leaf's tests read one run of memory instead of a load
+    /// of an index and then of a triangle elsewhere for each of them.
+    leaf_triangles: Vec<LeafTriangle>,
     root_box: Aabb,
     /// Index of the first of the empty right leaves, which are stored last (the builder's
     /// assembly puts them there); `u32::MAX` when there are none.
@@ -58,6 +62,13 @@ pub struct KdTree {
     scene_scale: f32,
     config: BuildConfig,
     build_seconds: f64,
+}
+
+/// A leaf's copy of a triangle and its index in the mesh (40 bytes).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LeafTriangle {
+    triangle: Triangle,
+    index: u32,
 }
 
 impl KdTree {
@@ -88,7 +99,10 @@ impl KdTree {
                 builder.build(root_box, PrimList { prims, candidates: build::Candidates::Uniform(samples) })
             }
         };
+        let leaf_triangles =
+            out.indices.iter().map(|&index| LeafTriangle { triangle: triangles[index as usize], index }).collect();
         KdTree {
+            leaf_triangles,
             nodes: out.nodes,
             bounds: out.bounds,
             empty_tail: out.empty_tail,

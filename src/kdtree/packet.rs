@@ -17,7 +17,7 @@
 
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
-use super::{KdTree, MAX_LEVELS, Node};
+use super::{KdTree, LeafTriangle, MAX_LEVELS, Node};
 use crate::geometry::{Hit, Ray, Triangle, axis_permutation, intersect_in_f64, undecided_in_f32};
 use glam::{BVec4A, Vec4};
 
@@ -299,8 +299,8 @@ impl KdTree {
                     continue;
                 }
             } else {
-                for &tri in &self.indices[node.triangle_range()] {
-                    let hits = intersect4(&p, &self.triangles[tri as usize], active, best_t);
+                for &LeafTriangle { ref triangle, index: tri } in &self.leaf_triangles[node.triangle_range()] {
+                    let hits = intersect4(&p, triangle, active, best_t);
                     for lane in set_lanes(hits.valid) {
                         let t = hits.t.to_array()[lane];
                         if ANY_HIT || Hit::beats(t, tri, &best[lane]) {

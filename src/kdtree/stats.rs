@@ -1,6 +1,6 @@
 //! Tree statistics: shape, memory and the SAH cost of the whole tree.
 
-use super::{KdTree, Node, SahCost};
+use super::{KdTree, LeafTriangle, Node, SahCost};
 use crate::geometry::Aabb;
 use serde::Serialize;
 
@@ -29,7 +29,7 @@ pub struct TreeStats {
     pub sah_cost: f64,
     /// Bytes per node (always 8).
     pub node_bytes: usize,
-    /// Bytes used by nodes, node bounds and the index list.
+    /// Bytes used by nodes, node bounds, the index list and the leaves' triangle copies.
     pub memory_bytes: usize,
     /// Seconds the build took.
     pub build_s: f64,
@@ -54,7 +54,8 @@ impl KdTree {
             node_bytes: std::mem::size_of::<Node>(),
             memory_bytes: self.nodes.len() * std::mem::size_of::<Node>()
                 + self.bounds.len() * std::mem::size_of::<Aabb>()
-                + self.indices.len() * std::mem::size_of::<u32>(),
+                + self.indices.len() * std::mem::size_of::<u32>()
+                + self.leaf_triangles.len() * std::mem::size_of::<LeafTriangle>(),
             build_s: self.build_seconds,
         };
         let mut depth_sum = 0u64;

@@ -9,7 +9,7 @@
 //! for rays that pass within an ulp of a split. Direction components of ±0 are handled by
 //! looking at the origin's side of the plane.
 
-use super::{KdTree, MAX_LEVELS, Node};
+use super::{KdTree, LeafTriangle, MAX_LEVELS, Node};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 
 /// Per-query counts, for tests and tools: how many ray/triangle tests ran and which nodes were
@@ -179,8 +179,8 @@ pub(super) struct Walk {
     t0: f32,
     t1: f32,
     stack_len: usize,
-    /// How far the current leaf is, when leaves are staged: 0 not yet seen, 1 its index entries
-    /// asked for, 2 its triangles asked for.
+    /// How far the current leaf is, when leaves are staged: 0 not yet seen, 1 its triangles
+    /// asked for.
     leaf_stage: u8,
     stack: [StackEntry; MAX_LEVELS as usize],
 }
@@ -228,9 +228,9 @@ impl Walk {
     }
 
     /// Handles the current node and moves to the next; false when the walk is over. With
-    /// `ANY_HIT` the walk ends at the first hit. With `STAGED` a leaf takes three steps: the
-    /// first prefetches its index entries, the second its triangles, the third tests them, so
-    /// that an interleaving caller overlaps those loads with other rays' work.
+    /// `ANY_HIT` the walk ends at the first hit. With `STAGED` a leaf takes two steps: the
+    /// first prefetches its triangles, the second tests them, so that an interleaving caller
+    /// overlaps those loads with other rays' work.
     #[inline(always)]
     pub(super) fn step<const ANY_HIT: bool, const STAGED: bool, R: Recorder>(
         &mut self,
@@ -245,28 +245,19 @@ impl Walk {
                 return true;
             }
         } else {
-            let entries = &tree.indices[node.triangle_range()];
+            let leaf = &tree.leaf_triangles[node.triangle_range()];
             if STAGED {
-                match self.leaf_stage {
-                    0 if !entries.is_empty() => {
-                        prefetch(&entries[0]);
-                        self.leaf_stage = 1;
-                        return true;
-                    }
-                    1 => {
-                        for &tri in entries {
-                            prefetch(&tree.triangles[tri as usize]);
-                        }
-                        self.leaf_stage = 2;
-                        return true;
-                    }
-                    _ => self.leaf_stage = 0,
+                if self.leaf_stage == 0 && !leaf.is_empty() {
+                    prefetch_all(leaf);
+                    self.leaf_stage = 1;
+                    return true;
                 }
+                self.leaf_stage = 0;
             }
             rec.visit(self.node);
-            rec.tests(entries.len() as u32);
-            for &tri in entries {
-                if let Some(h) = self.prepared.intersect(&tree.triangles[tri as usize], self.tmin, self.best_t) {
+            rec.tests(leaf.len() as u32);
+            for &LeafTriangle { ref triangle, index: tri } in leaf {
+                if let Some(h) = self.prepared.intersect(triangle, self.tmin, self.best_t) {
                     if ANY_HIT {
                         self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
                         return false;
@@ -335,14 +326,31 @@ impl Walk {
     }
 }
 
+/// Asks for every cache line of `items` ahead of their use.
+#[inline(always)]
+pub(super) fn prefetch_all<T>(items: &[T]) {
+    let start = items.as_ptr().cast::<u8>();
+    let bytes = std::mem::size_of_val(items);
+    for offset in (0..bytes).step_by(64) {
+        prefetch_address(start.wrapping_add(offset));
+    }
+    // The last byte's line, which the stride skips when the run does not start a line.
+    prefetch_address(start.wrapping_add(bytes.saturating_sub(1)));
+}
+
 /// Asks for the cache line of `p` ahead of its use.
 #[inline(always)]
 pub(super) fn prefetch<T>(p: &T) {
+    prefetch_address((p as *const T).cast());
+}
+
+#[inline(always)]
+fn prefetch_address(p: *const u8) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: a prefetch is only a hint; it cannot fault, whatever the address.
     unsafe {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        _mm_prefetch::<_MM_HINT_T0>((p as *const T).cast());
+        _mm_prefetch::<_MM_HINT_T0>(p.cast());
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
