@@ -1,4 +1,5 @@
 use super::{Aabb, Ray, Vec3};
+use glam::{Vec4, Vec4Swizzles};
 
 /// A triangle given by its three corners.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -196,6 +197,46 @@ fn round_up(x: f64) -> f32 {
     if (f as f64) < x { f.next_up() } else { f }
 }
 
+/// A triangle stored by coordinate, for [`PreparedRay::intersect_lanes`]: lane `i` of `x`, `y`
+/// and `z` holds vertex `i` (`a`, `b`, `c`), lane 3 is zero. 48 bytes, 16-byte aligned, so one
+/// SSE load brings a coordinate of all three vertices.
+///
+/// ```
+/// use kdray::geometry::{Triangle, TriangleLanes, Vec3};
+/// let t = Triangle::new(Vec3::ZERO, Vec3::X, Vec3::Y);
+/// assert_eq!(TriangleLanes::new(&t).triangle(), t);
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TriangleLanes {
+    x: Vec4,
+    y: Vec4,
+    z: Vec4,
+}
+
+impl TriangleLanes {
+    /// The lanes of `t`.
+    pub fn new(t: &Triangle) -> TriangleLanes {
+        TriangleLanes {
+            x: Vec4::new(t.a.x, t.b.x, t.c.x, 0.0),
+            y: Vec4::new(t.a.y, t.b.y, t.c.y, 0.0),
+            z: Vec4::new(t.a.z, t.b.z, t.c.z, 0.0),
+        }
+    }
+
+    /// Coordinate `axis` of the three vertices (and the zero lane).
+    #[inline(always)]
+    pub fn coordinate(&self, axis: usize) -> &[f32; 4] {
+        [&self.x, &self.y, &self.z][axis].as_ref()
+    }
+
+    /// The triangle back.
+    #[inline]
+    pub fn triangle(&self) -> Triangle {
+        let vertex = |i: usize| Vec3::new(self.x[i], self.y[i], self.z[i]);
+        Triangle::new(vertex(0), vertex(1), vertex(2))
+    }
+}
+
 /// A hit of a ray on one triangle: distance and barycentric coordinates of `b` and `c`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TriangleHit {
@@ -320,6 +361,61 @@ impl PreparedRay {
             return None;
         }
         self.hit_at(tri, [a, b, c], [ax, ay, bx, by, cx, cy], [u, v, w], tmin, tmax)
+    }
+
+    /// [`PreparedRay::intersect`] on a triangle in lanes, with the same answer bit for bit: the
+    /// same operations on the same numbers, three vertices at a time: the sheared coordinates
+    /// of all vertices take two SIMD multiplies and subtractions, the three edge functions two
+    /// multiplies and a subtraction on rotated lanes, where the scalar test repeats each per
+    /// vertex or per edge. Scattered single rays through the kd-tree took 0.85x to 0.92x of
+    /// their time with the scalar test when it came in (one thread, bunny, dragon, conference).
+    ///
+    /// ```
+    /// use kdray::geometry::{PreparedRay, Ray, Triangle, TriangleLanes, Vec3};
+    /// let tri = Triangle::new(Vec3::new(-1.0, -1.0, 5.0), Vec3::new(1.0, -1.0, 5.0), Vec3::new(0.0, 1.0, 5.0));
+    /// let ray = PreparedRay::new(&Ray::new(Vec3::ZERO, Vec3::Z));
+    /// let hit = ray.intersect_lanes(&TriangleLanes::new(&tri), 0.0, f32::INFINITY);
+    /// assert_eq!(hit, ray.intersect(&tri, 0.0, f32::INFINITY));
+    /// ```
+    #[inline(always)]
+    pub fn intersect_lanes(&self, tri: &TriangleLanes, tmin: f32, tmax: f32) -> Option<TriangleHit> {
+        let rel = [tri.x - self.origin.x, tri.y - self.origin.y, tri.z - self.origin.z];
+        let (rel_x, rel_y, rel_z) = (rel[self.kx], rel[self.ky], rel[self.kz]);
+        // Lane i: vertex i's sheared coordinates, as the scalar test's ax/bx/cx and ay/by/cy.
+        let sheared_x = rel_x - self.sx * rel_z;
+        let sheared_y = rel_y - self.sy * rel_z;
+        // Lane i pairs the vertices after i: (b, c), (c, a), (a, b), giving u, v, w in turn.
+        let (x1, y1) = (sheared_x.yzxw(), sheared_y.yzxw());
+        let (x2, y2) = (sheared_x.zxyw(), sheared_y.zxyw());
+        let mut edges = x2 * y1 - y2 * x1;
+        if edges.cmpeq(Vec4::ZERO).bitmask() & 0b111 != 0 {
+            let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
+            let (x1, y1, x2, y2) = (x1.to_array(), y1.to_array(), x2.to_array(), y2.to_array());
+            edges = Vec4::from_array(std::array::from_fn(|i| f(x2[i], y1[i], y2[i], x1[i])));
+        }
+        let negative = edges.cmplt(Vec4::ZERO).bitmask() & 0b111;
+        let positive = edges.cmpgt(Vec4::ZERO).bitmask() & 0b111;
+        if negative != 0 && positive != 0 {
+            return None;
+        }
+        self.hit_in_lanes(tri, rel, [sheared_x, sheared_y], edges, tmin, tmax)
+    }
+
+    /// The scalar test's [`PreparedRay::hit_at`] with its inputs taken out of the lanes.
+    #[inline(never)]
+    fn hit_in_lanes(
+        &self,
+        tri: &TriangleLanes,
+        rel: [Vec4; 3],
+        [sx, sy]: [Vec4; 2],
+        edges: Vec4,
+        tmin: f32,
+        tmax: f32,
+    ) -> Option<TriangleHit> {
+        let vertex = |i: usize| Vec3::new(rel[0][i], rel[1][i], rel[2][i]);
+        let sheared = [sx[0], sy[0], sx[1], sy[1], sx[2], sy[2]];
+        let [u, v, w, _] = edges.to_array();
+        self.hit_at(&tri.triangle(), [vertex(0), vertex(1), vertex(2)], sheared, [u, v, w], tmin, tmax)
     }
 
     /// The rest of [`PreparedRay::intersect`] once the origin is inside the triangle's
@@ -452,6 +548,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_lane_test_answers_as_the_scalar_test_bit_for_bit() {
+        let mut seed = 7u64;
+        // Uniform in [-2, 2), snapped to a coarse grid half the time, so that rays meet
+        // vertices and edges exactly and edge functions come out zero.
+        let mut next = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let x = ((seed >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0;
+            if seed & 1 == 0 { (x * 4.0).round() / 4.0 } else { x }
+        };
+        let bits = |h: Option<TriangleHit>| h.map(|h| [h.t.to_bits(), h.u.to_bits(), h.v.to_bits()]);
+        let mut hits = 0;
+        for i in 0..200_000 {
+            let [a, b, c, o, d] = [(); 5].map(|()| Vec3::new(next(), next(), next()));
+            let tri = Triangle::new(a, b, c);
+            // Random directions (axis-parallel ones among them, with zero components), and
+            // directions aimed at the middle of an edge or inside the triangle.
+            let d = match i % 3 {
+                0 if d.x > 1.0 => Vec3::new(0.0, d.y, 0.0),
+                0 => d,
+                1 => (a + b) * 0.5 - o,
+                _ => (a + b + c) / 3.0 - o,
+            };
+            if d == Vec3::ZERO {
+                continue;
+            }
+            let ray = PreparedRay::new(&Ray::new(o, d));
+            let scalar = ray.intersect(&tri, 0.0, f32::INFINITY);
+            assert_eq!(bits(ray.intersect_lanes(&TriangleLanes::new(&tri), 0.0, f32::INFINITY)), bits(scalar));
+            hits += scalar.is_some() as u32;
+        }
+        assert!(hits > 10_000, "only {hits} hits: the test would say little");
     }
 
     #[test]

@@ -30,7 +30,7 @@ pub use stats::TreeStats;
 pub(crate) use stream::ScatteredChooser;
 pub use traverse::QueryStats;
 
-use crate::geometry::{Aabb, Triangle};
+use crate::geometry::{Aabb, Triangle, TriangleLanes};
 use crate::mesh::Mesh;
 use build::{Builder, EventNode, Prim, PrimList};
 use rayon::prelude::*;
@@ -50,10 +50,10 @@ pub struct KdTree {
     bounds: Vec<Aabb>,
     indices: Vec<u32>,
     triangles: Vec<Triangle>,
-    /// `leaf_triangles[k]` is the triangle `indices[k]` names, with that index: the leaves'
-    /// triangles in leaf order, so a leaf's tests read one run of memory instead of a load
-    /// of an index and then of a triangle elsewhere for each of them.
-    leaf_triangles: Vec<LeafTriangle>,
+    /// `leaf_triangles[k]` is the triangle `indices[k]` names, in the lane layout of the SIMD
+    /// test: the leaves' triangles in leaf order, so a leaf's tests read one run of memory
+    /// instead of an index and then a triangle elsewhere for each of them.
+    leaf_triangles: Vec<TriangleLanes>,
     root_box: Aabb,
     /// Index of the first of the empty right leaves, which are stored last (the builder's
     /// assembly puts them there); `u32::MAX` when there are none.
@@ -62,13 +62,6 @@ pub struct KdTree {
     scene_scale: f32,
     config: BuildConfig,
     build_seconds: f64,
-}
-
-/// A leaf's copy of a triangle and its index in the mesh (40 bytes).
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct LeafTriangle {
-    triangle: Triangle,
-    index: u32,
 }
 
 impl KdTree {
@@ -100,7 +93,7 @@ impl KdTree {
             }
         };
         let leaf_triangles =
-            out.indices.iter().map(|&index| LeafTriangle { triangle: triangles[index as usize], index }).collect();
+            out.indices.par_iter().map(|&index| TriangleLanes::new(&triangles[index as usize])).collect();
         KdTree {
             leaf_triangles,
             nodes: out.nodes,

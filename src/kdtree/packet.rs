@@ -17,8 +17,8 @@
 
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
-use super::{KdTree, LeafTriangle, MAX_LEVELS, Node};
-use crate::geometry::{Hit, Ray, Triangle, axis_permutation, intersect_in_f64, undecided_in_f32};
+use super::{KdTree, MAX_LEVELS, Node};
+use crate::geometry::{Hit, Ray, Triangle, TriangleLanes, axis_permutation, intersect_in_f64, undecided_in_f32};
 use glam::{BVec4A, Vec4};
 
 /// Rays per packet: the lanes of one SSE register.
@@ -299,8 +299,9 @@ impl KdTree {
                     continue;
                 }
             } else {
-                for &LeafTriangle { ref triangle, index: tri } in &self.leaf_triangles[node.triangle_range()] {
-                    let hits = intersect4(&p, triangle, active, best_t);
+                let range = node.triangle_range();
+                for (&tri, lanes) in self.indices[range.clone()].iter().zip(&self.leaf_triangles[range]) {
+                    let hits = intersect4(&p, lanes, active, best_t);
                     for lane in set_lanes(hits.valid) {
                         let t = hits.t.to_array()[lane];
                         if ANY_HIT || Hit::beats(t, tri, &best[lane]) {
@@ -409,17 +410,18 @@ struct LaneHits {
 /// operations and order, so each lane's result is bit-identical to the single-ray test. Only
 /// lanes in `active` can hit; `tmax` is each lane's closest hit so far.
 #[inline(always)]
-fn intersect4(p: &PacketRays, tri: &Triangle, active: BVec4A, tmax: Vec4) -> LaneHits {
+fn intersect4(p: &PacketRays, tri: &TriangleLanes, active: BVec4A, tmax: Vec4) -> LaneHits {
     let [kx, ky, kz] = p.permutation;
     let [sx, sy, sz] = p.shear;
-    let rel = |v: glam::Vec3, k: usize| Vec4::splat(v[k]) - p.origin[k];
-    let (a_z, b_z, c_z) = (rel(tri.a, kz), rel(tri.b, kz), rel(tri.c, kz));
-    let ax = rel(tri.a, kx) - sx * a_z;
-    let ay = rel(tri.a, ky) - sy * a_z;
-    let bx = rel(tri.b, kx) - sx * b_z;
-    let by = rel(tri.b, ky) - sy * b_z;
-    let cx = rel(tri.c, kx) - sx * c_z;
-    let cy = rel(tri.c, ky) - sy * c_z;
+    // Vertex `vertex`'s coordinate `k` relative to each ray's origin.
+    let rel = |vertex: usize, k: usize| Vec4::splat(tri.coordinate(k)[vertex]) - p.origin[k];
+    let (a_z, b_z, c_z) = (rel(0, kz), rel(1, kz), rel(2, kz));
+    let ax = rel(0, kx) - sx * a_z;
+    let ay = rel(0, ky) - sy * a_z;
+    let bx = rel(1, kx) - sx * b_z;
+    let by = rel(1, ky) - sy * b_z;
+    let cx = rel(2, kx) - sx * c_z;
+    let cy = rel(2, ky) - sy * c_z;
     let mut u = cx * by - cy * bx;
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;
@@ -445,7 +447,7 @@ fn intersect4(p: &PacketRays, tri: &Triangle, active: BVec4A, tmax: Vec4) -> Lan
     let valid = inside & det.cmpne(Vec4::ZERO) & t.cmpge(p.tmin) & t.cmple(tmax) & t.abs().cmplt(Vec4::INFINITY);
     let mut hits = LaneHits { valid, t, det, v, w };
     if inside.any() {
-        redo_undecided_lanes(p, tri, inside, [ax, ay, bx, by, cx, cy], tmax, &mut hits);
+        redo_undecided_lanes(p, &tri.triangle(), inside, [ax, ay, bx, by, cx, cy], tmax, &mut hits);
     }
     hits
 }

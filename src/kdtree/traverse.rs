@@ -9,7 +9,7 @@
 //! for rays that pass within an ulp of a split. Direction components of ±0 are handled by
 //! looking at the origin's side of the plane.
 
-use super::{KdTree, LeafTriangle, MAX_LEVELS, Node};
+use super::{KdTree, MAX_LEVELS, Node};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 
 /// Per-query counts, for tests and tools: how many ray/triangle tests ran and which nodes were
@@ -256,8 +256,10 @@ impl Walk {
             }
             rec.visit(self.node);
             rec.tests(leaf.len() as u32);
-            for &LeafTriangle { ref triangle, index: tri } in leaf {
-                if let Some(h) = self.prepared.intersect(triangle, self.tmin, self.best_t) {
+            let first = node.first() as usize;
+            for (k, triangle) in leaf.iter().enumerate() {
+                if let Some(h) = self.prepared.intersect_lanes(triangle, self.tmin, self.best_t) {
+                    let tri = tree.indices[first + k];
                     if ANY_HIT {
                         self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
                         return false;
