@@ -43,7 +43,11 @@ use std::time::Instant;
 /// gathered at the end so the traversal can skip them by index;
 /// `bounds[i]` is the box around every triangle referenced below node `i`; leaves point into
 /// `indices`, the primitive-index list, so a triangle straddling a split is referenced from
-/// several leaves without duplicating its geometry.
+/// several leaves. For the queries, each entry of that list also has a copy of its triangle
+/// at the same position, in the layout of the SIMD test ([`TriangleLanes`]): a leaf's
+/// triangles are then one run of memory, where reading them through their indices cost a
+/// cache miss each (the copies made single rays 1.15x to 1.3x faster on the dragon's
+/// scattered rays; 48 bytes per reference, counted in [`TreeStats::memory_bytes`]).
 #[derive(Clone, Debug)]
 pub struct KdTree {
     nodes: Vec<Node>,
