@@ -305,16 +305,9 @@ impl PreparedRay {
     pub fn new(ray: &Ray) -> PreparedRay {
         let d = ray.direction;
         let [kx, ky, kz] = axis_permutation(d);
-        PreparedRay {
-            origin: ray.origin,
-            direction: d,
-            kx,
-            ky,
-            kz,
-            sx: d[kx] / d[kz],
-            sy: d[ky] / d[kz],
-            sz: 1.0 / d[kz],
-        }
+        // The three quotients in one SIMD division.
+        let [sx, sy, sz, _] = (Vec4::new(d[kx], d[ky], 1.0, 1.0) / Vec4::splat(d[kz])).to_array();
+        PreparedRay { origin: ray.origin, direction: d, kx, ky, kz, sx, sy, sz }
     }
 
     /// The axis permutation `(kx, ky, kz)`: `kz` is the direction's dominant axis.

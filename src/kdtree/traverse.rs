@@ -11,6 +11,7 @@
 
 use super::{KdTree, MAX_LEVELS, Node};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
+use std::mem::MaybeUninit;
 
 /// Per-query counts, for tests and tools: how many ray/triangle tests ran and which nodes were
 /// visited, in visiting order.
@@ -72,10 +73,12 @@ pub(super) struct TraversalRay {
 impl TraversalRay {
     pub(super) fn new(ray: &Ray, scene_scale: f32) -> TraversalRay {
         let scale = ray.origin.abs().max_element() + scene_scale;
+        // One SIMD division for the three reciprocals (the same correctly rounded quotients).
+        let inv_dir = Vec3::from(glam::Vec3A::ONE / glam::Vec3A::from(ray.direction));
         TraversalRay {
             origin: ray.origin,
             direction: ray.direction,
-            inv_dir: ray.direction.recip(),
+            inv_dir,
             pad: TRIANGLE_ERROR * scale / ray.direction.abs().max_element(),
         }
     }
@@ -182,7 +185,9 @@ pub(super) struct Walk {
     /// How far the current leaf is, when leaves are staged: 0 not yet seen, 1 its triangles
     /// asked for.
     leaf_stage: u8,
-    stack: [StackEntry; MAX_LEVELS as usize],
+    /// Pending far children; entries at and above `stack_len` are unwritten or stale. Left
+    /// uninitialized: zeroing 768 bytes per ray was 3-4% of a conference-room query.
+    stack: [MaybeUninit<StackEntry>; MAX_LEVELS as usize],
 }
 
 impl Walk {
@@ -202,7 +207,7 @@ impl Walk {
             t1: 0.0,
             stack_len: 0,
             leaf_stage: 0,
-            stack: [StackEntry::default(); MAX_LEVELS as usize],
+            stack: [MaybeUninit::uninit(); MAX_LEVELS as usize],
         }
     }
 
@@ -274,7 +279,8 @@ impl Walk {
         // Next node: skip every pending node that starts beyond the closest hit.
         while self.stack_len > 0 {
             self.stack_len -= 1;
-            let e = self.stack[self.stack_len];
+            // SAFETY: entries below `stack_len` were written by `push`.
+            let e = unsafe { self.stack[self.stack_len].assume_init() };
             if e.tmin <= self.best_t {
                 (self.node, self.t0, self.t1) = (e.node, e.tmin, e.tmax);
                 return true;
@@ -323,7 +329,7 @@ impl Walk {
 
     #[inline(always)]
     fn push(&mut self, node: u32, tmin: f32, tmax: f32) {
-        self.stack[self.stack_len] = StackEntry { node, tmin, tmax };
+        self.stack[self.stack_len] = MaybeUninit::new(StackEntry { node, tmin, tmax });
         self.stack_len += 1;
     }
 }
