@@ -249,27 +249,26 @@ pub struct TriangleHit {
 }
 
 /// The axis of the largest component of `d` (the first of equal ones), the `kz` of
-/// [`PreparedRay`].
+/// [`PreparedRay`]. Without branches: for scattered rays the dominant axis is a coin toss per
+/// ray, and a mispredicted branch costs about as much as a node step.
 #[inline(always)]
 fn dominant_axis(d: Vec3) -> usize {
     let m = d.abs();
-    if m.x >= m.y && m.x >= m.z {
-        0
-    } else if m.y >= m.z {
-        1
-    } else {
-        2
-    }
+    let x_major = (m.x >= m.y) & (m.x >= m.z);
+    // Not x: y when it is at least z, else z (also when a comparison meets NaN).
+    (!x_major) as usize * (2 - (m.y >= m.z) as usize)
 }
 
 /// The axis permutation `[kx, ky, kz]` of [`PreparedRay`] for direction `d`: `kz` is the
 /// dominant axis, and `kx`, `ky` are swapped when `d` points down `kz`, which keeps the winding of
-/// the projected triangle independent of the direction's sign.
+/// the projected triangle independent of the direction's sign. Branch-free, like
+/// [`dominant_axis`].
 #[inline(always)]
 pub(crate) fn axis_permutation(d: Vec3) -> [usize; 3] {
     let kz = dominant_axis(d);
-    let (kx, ky) = ((kz + 1) % 3, (kz + 2) % 3);
-    if d[kz] < 0.0 { [ky, kx, kz] } else { [kx, ky, kz] }
+    let (kx, ky) = ([1, 2, 0][kz], [2, 0, 1][kz]);
+    let swap = (d.to_array()[kz] < 0.0) as usize * (kx ^ ky);
+    [kx ^ swap, ky ^ swap, kz]
 }
 
 /// A ray prepared for the watertight ray/triangle test of Woop, Benthin and Wald (JCGT 2013).
@@ -306,7 +305,8 @@ impl PreparedRay {
         let d = ray.direction;
         let [kx, ky, kz] = axis_permutation(d);
         // The three quotients in one SIMD division.
-        let [sx, sy, sz, _] = (Vec4::new(d[kx], d[ky], 1.0, 1.0) / Vec4::splat(d[kz])).to_array();
+        let c = d.to_array();
+        let [sx, sy, sz, _] = (Vec4::new(c[kx], c[ky], 1.0, 1.0) / Vec4::splat(c[kz])).to_array();
         PreparedRay { origin: ray.origin, direction: d, kx, ky, kz, sx, sy, sz }
     }
 
@@ -538,6 +538,32 @@ mod tests {
                             assert!(b.contains_point(x), "{x} of {t:?} outside {b:?}, cell {half:?}");
                         }
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_axis_permutation_is_the_dominant_axis_with_the_winding_kept() {
+        let reference = |d: Vec3| {
+            let m = d.abs();
+            let kz = if m.x >= m.y && m.x >= m.z {
+                0
+            } else if m.y >= m.z {
+                1
+            } else {
+                2
+            };
+            let (kx, ky) = ((kz + 1) % 3, (kz + 2) % 3);
+            if d[kz] < 0.0 { [ky, kx, kz] } else { [kx, ky, kz] }
+        };
+        // Every sign, ties between components, zeros of both signs, NaN.
+        let values = [-2.0, -1.0, -0.0, 0.0, 1.0, 2.0, f32::NAN];
+        for &x in &values {
+            for &y in &values {
+                for &z in &values {
+                    let d = Vec3::new(x, y, z);
+                    assert_eq!(axis_permutation(d), reference(d), "{d}");
                 }
             }
         }
