@@ -63,9 +63,11 @@ pub(super) const TRIANGLE_ERROR: f32 = 32.0 * f32::EPSILON;
 /// Per-ray constants of the traversal.
 #[derive(Clone)]
 pub(super) struct TraversalRay {
-    origin: Vec3,
-    direction: Vec3,
-    pub(super) inv_dir: Vec3,
+    // Arrays rather than vectors: the loop reads them at a node's axis, and an array element is
+    // one address computation where a vector's component by index is a choice of three.
+    origin: [f32; 3],
+    direction: [f32; 3],
+    pub(super) inv_dir: [f32; 3],
     /// Absolute error bound (in `t`) of distances computed for this ray.
     pub(super) pad: f32,
 }
@@ -76,9 +78,9 @@ impl TraversalRay {
         // One SIMD division for the three reciprocals (the same correctly rounded quotients).
         let inv_dir = Vec3::from(glam::Vec3A::ONE / glam::Vec3A::from(ray.direction));
         TraversalRay {
-            origin: ray.origin,
-            direction: ray.direction,
-            inv_dir,
+            origin: ray.origin.to_array(),
+            direction: ray.direction.to_array(),
+            inv_dir: inv_dir.to_array(),
             pad: TRIANGLE_ERROR * scale / ray.direction.abs().max_element(),
         }
     }
