@@ -224,6 +224,9 @@ impl TriangleLanes {
     }
 
     /// Coordinate `axis` of the three vertices (and the zero lane).
+    ///
+    /// # Panics
+    /// If `axis` is not 0, 1 or 2.
     #[inline(always)]
     pub fn coordinate(&self, axis: usize) -> &[f32; 4] {
         [&self.x, &self.y, &self.z][axis].as_ref()
@@ -360,7 +363,7 @@ impl PreparedRay {
     /// same operations on the same numbers, three vertices at a time: the sheared coordinates
     /// of all vertices take two SIMD multiplies and subtractions, the three edge functions two
     /// multiplies and a subtraction on rotated lanes, where the scalar test repeats each per
-    /// vertex or per edge. Scattered single rays through the kd-tree took 0.85x to 0.92x of
+    /// vertex or per edge. Scattered single rays through the kd-tree took 0.85x to 0.98x of
     /// their time with the scalar test when it came in (one thread, bunny, dragon, conference).
     ///
     /// ```
