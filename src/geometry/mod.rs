@@ -11,7 +11,7 @@ pub use glam::Vec3;
 pub use ray::{Hit, Ray};
 pub(crate) use triangle::axis_permutation;
 pub use triangle::{PreparedRay, Triangle, TriangleHit, TriangleLanes};
-pub(crate) use triangle::{intersect_in_f64, undecided_in_f32};
+pub(crate) use triangle::{edge_in_f64, intersect_in_f64, undecided_in_f32};
 
 /// One of the three coordinate axes.
 pub type Axis = usize;

@@ -348,10 +348,9 @@ impl PreparedRay {
         let mut v = ax * cy - ay * cx;
         let mut w = bx * ay - by * ax;
         if u == 0.0 || v == 0.0 || w == 0.0 {
-            let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
-            u = f(cx, by, cy, bx);
-            v = f(ax, cy, ay, cx);
-            w = f(bx, ay, by, ax);
+            u = edge_in_f64(cx, by, cy, bx);
+            v = edge_in_f64(ax, cy, ay, cx);
+            w = edge_in_f64(bx, ay, by, ax);
         }
         if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
             return None;
@@ -385,9 +384,8 @@ impl PreparedRay {
         let (x2, y2) = (sheared_x.zxyw(), sheared_y.zxyw());
         let mut edges = x2 * y1 - y2 * x1;
         if edges.cmpeq(Vec4::ZERO).bitmask() & 0b111 != 0 {
-            let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
             let (x1, y1, x2, y2) = (x1.to_array(), y1.to_array(), x2.to_array(), y2.to_array());
-            edges = Vec4::from_array(std::array::from_fn(|i| f(x2[i], y1[i], y2[i], x1[i])));
+            edges = Vec4::from_array(std::array::from_fn(|i| edge_in_f64(x2[i], y1[i], y2[i], x1[i])));
         }
         let negative = edges.cmplt(Vec4::ZERO).bitmask() & 0b111;
         let positive = edges.cmpgt(Vec4::ZERO).bitmask() & 0b111;
@@ -441,6 +439,14 @@ impl PreparedRay {
         let inv = 1.0 / det;
         Some(TriangleHit { t, u: v * inv, v: w * inv })
     }
+}
+
+/// An edge function `p * q - r * s` of the watertight test recomputed in f64, for one that came
+/// out exactly zero in f32 (the ray meets the edge or its extension within rounding). Every
+/// test (scalar, lanes, packets) calls this one, so they answer alike on edges.
+#[inline]
+pub(crate) fn edge_in_f64(p: f32, q: f32, r: f32, s: f32) -> f32 {
+    ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32
 }
 
 /// Bound on the rounding error of the f32 determinant, as a multiple of `EPSILON * S * P`

@@ -18,7 +18,9 @@
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node};
-use crate::geometry::{Hit, Ray, Triangle, TriangleLanes, axis_permutation, intersect_in_f64, undecided_in_f32};
+use crate::geometry::{
+    Hit, Ray, Triangle, TriangleLanes, axis_permutation, edge_in_f64, intersect_in_f64, undecided_in_f32,
+};
 use glam::{BVec4A, Vec4};
 
 /// Rays per packet: the lanes of one SSE register.
@@ -428,14 +430,13 @@ fn intersect4(p: &PacketRays, tri: &TriangleLanes, active: BVec4A, tmax: Vec4) -
     let zero = active & (u.cmpeq(Vec4::ZERO) | v.cmpeq(Vec4::ZERO) | w.cmpeq(Vec4::ZERO));
     if zero.any() {
         // Exactly on an edge in f32: recompute those lanes in f64, as the single-ray test does.
-        let f = |p: f32, q: f32, r: f32, s: f32| ((p as f64) * (q as f64) - (r as f64) * (s as f64)) as f32;
         let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
         let (axa, aya, bxa, bya, cxa, cya) =
             (ax.to_array(), ay.to_array(), bx.to_array(), by.to_array(), cx.to_array(), cy.to_array());
         for l in set_lanes(zero) {
-            ua[l] = f(cxa[l], bya[l], cya[l], bxa[l]);
-            va[l] = f(axa[l], cya[l], aya[l], cxa[l]);
-            wa[l] = f(bxa[l], aya[l], bya[l], axa[l]);
+            ua[l] = edge_in_f64(cxa[l], bya[l], cya[l], bxa[l]);
+            va[l] = edge_in_f64(axa[l], cya[l], aya[l], cxa[l]);
+            wa[l] = edge_in_f64(bxa[l], aya[l], bya[l], axa[l]);
         }
         (u, v, w) = (Vec4::from_array(ua), Vec4::from_array(va), Vec4::from_array(wa));
     }

@@ -48,7 +48,7 @@ impl Recorder for QueryStats {
     }
 }
 
-#[derive(Clone, Copy, Default)]
+#[derive(Clone, Copy)]
 pub(super) struct StackEntry {
     node: u32,
     tmin: f32,
@@ -76,7 +76,7 @@ impl TraversalRay {
     pub(super) fn new(ray: &Ray, scene_scale: f32) -> TraversalRay {
         let scale = ray.origin.abs().max_element() + scene_scale;
         // One SIMD division for the three reciprocals (the same correctly rounded quotients).
-        let inv_dir = Vec3::from(glam::Vec3A::ONE / glam::Vec3A::from(ray.direction));
+        let inv_dir = glam::Vec3A::ONE / glam::Vec3A::from(ray.direction);
         TraversalRay {
             origin: ray.origin.to_array(),
             direction: ray.direction.to_array(),
