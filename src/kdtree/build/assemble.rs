@@ -6,6 +6,8 @@
 //! The layout rules still hold: a left child is the next node, and a right child comes after
 //! its sibling's whole subtree (or in the tail, when it is an empty leaf).
 
+use std::mem::MaybeUninit;
+
 use super::Subtree;
 use crate::geometry::{Aabb, Axis};
 use crate::kdtree::Node;
@@ -30,9 +32,10 @@ pub(super) struct Whole {
     /// Per node, whether it is an empty right leaf that goes to the tail; set by the plan.
     to_tail: Flags,
     /// Where the part's first kept node and its first tail node go, counted from the start of
-    /// the kept nodes and of the tail; set by the plan.
+    /// the kept nodes and of the tail, and where its first index goes; set by the plan.
     kept_at: u32,
     tail_at: u32,
+    index_at: u32,
 }
 
 /// The tree's final arrays.
@@ -45,68 +48,83 @@ pub(crate) struct Layout {
     pub empty_tail: u32,
 }
 
-/// Running counts of the plan: kept nodes and tail nodes placed so far.
-#[derive(Default)]
+/// Running counts of the plan: kept nodes, tail nodes and indices placed so far.
+#[derive(Default, Clone, Copy)]
 struct Counts {
     kept: u32,
     tail: u32,
+    indices: u32,
 }
 
 impl Part {
     pub fn whole(tree: Subtree) -> Part {
-        Part::Whole(Whole { tree, to_tail: Flags::default(), kept_at: 0, tail_at: 0 })
+        Part::Whole(Whole { tree, to_tail: Flags::default(), kept_at: 0, tail_at: 0, index_at: 0 })
     }
 
     pub fn split(axis: Axis, position: f32, left: Part, right: Part) -> Part {
         Part::Split { axis, position, at: 0, children: Box::new([left, right]) }
     }
 
-    fn index_count(&self) -> usize {
-        match self {
-            Part::Whole(w) => w.tree.indices.len(),
-            Part::Split { children, .. } => children.iter().map(Part::index_count).sum(),
-        }
-    }
-
     /// The whole tree, copied out of its parts one array at a time (nodes, then bounds, then
     /// indices), each part's array freed as soon as it is copied: only one output array is
-    /// filled on top of the parts at any time, which keeps the build's peak memory down.
+    /// filled on top of the parts at any time, which keeps the build's peak memory down. The
+    /// parts are copied in parallel, each into its own range of the output, since the plan
+    /// gives every part a contiguous range in each array.
     pub fn assemble(mut self) -> Layout {
+        self.mark_tail(false);
         let mut counts = Counts::default();
-        self.plan(false, &mut counts);
-        let (kept, total) = (counts.kept, counts.kept + counts.tail);
-        let mut nodes = Vec::with_capacity(total as usize);
-        let mut tail = Vec::with_capacity(counts.tail as usize);
-        self.take_nodes(&mut nodes, &mut tail, kept, &mut 0);
-        debug_assert_eq!((nodes.len(), tail.len()), (kept as usize, counts.tail as usize));
-        nodes.extend(tail);
-        let mut bounds = Vec::with_capacity(total as usize);
-        self.take_bounds(&mut bounds);
-        bounds.resize(total as usize, Aabb::EMPTY); // the tail's leaves are empty
-        let mut indices = Vec::with_capacity(self.index_count());
-        self.take_indices(&mut indices);
-        let empty_tail = if counts.tail == 0 { u32::MAX } else { kept };
+        self.plan(&mut counts);
+        let (kept, tail) = (counts.kept as usize, counts.tail as usize);
+        let nodes = filled(kept + tail, |out| {
+            let (kept_out, tail_out) = out.split_at_mut(kept);
+            self.take_nodes(kept_out, tail_out, kept as u32);
+        });
+        let bounds = filled(kept + tail, |out| {
+            let (kept_out, tail_out) = out.split_at_mut(kept);
+            self.take_bounds(kept_out);
+            tail_out.fill(MaybeUninit::new(Aabb::EMPTY)); // the tail's leaves are empty
+        });
+        let indices = filled(counts.indices as usize, |out| self.take_indices(out));
+        let empty_tail = if tail == 0 { u32::MAX } else { kept as u32 };
         Layout { nodes, bounds, indices, empty_tail }
     }
 
-    /// Decides where every node goes, in depth-first order: the part's place among the kept
-    /// nodes and in the tail, and which of its nodes go to the tail. `is_right`: the part's
-    /// root is the right child of the node above it.
-    fn plan(&mut self, is_right: bool, counts: &mut Counts) {
+    /// Marks, in every part, the empty right leaves that go to the tail (`is_right`: the
+    /// part's root is the right child of the node above it).
+    fn mark_tail(&mut self, is_right: bool) {
+        match self {
+            Part::Whole(w) => w.to_tail = to_tail(&w.tree.nodes, is_right),
+            Part::Split { children, .. } => {
+                let [left, right] = &mut **children;
+                rayon::join(|| left.mark_tail(false), || right.mark_tail(true));
+            }
+        }
+    }
+
+    /// Decides where every part goes, in depth-first order: its place among the kept nodes,
+    /// in the tail and in the index list.
+    fn plan(&mut self, counts: &mut Counts) {
         match self {
             Part::Whole(w) => {
-                w.to_tail = to_tail(&w.tree.nodes, is_right);
                 let to_tail_count = w.to_tail.count() as u32;
-                (w.kept_at, w.tail_at) = (counts.kept, counts.tail);
+                (w.kept_at, w.tail_at, w.index_at) = (counts.kept, counts.tail, counts.indices);
                 counts.kept += w.tree.nodes.len() as u32 - to_tail_count;
                 counts.tail += to_tail_count;
+                counts.indices += w.tree.indices.len() as u32;
             }
             Part::Split { at, children, .. } => {
                 *at = counts.kept;
                 counts.kept += 1;
-                children[0].plan(false, counts);
-                children[1].plan(true, counts);
+                children.iter_mut().for_each(|c| c.plan(counts));
             }
+        }
+    }
+
+    /// Where the part's first kept node, tail node and index go (after the plan).
+    fn first(&self) -> Counts {
+        match self {
+            Part::Whole(w) => Counts { kept: w.kept_at, tail: w.tail_at, indices: w.index_at },
+            Part::Split { at, children, .. } => Counts { kept: *at, ..children[0].first() },
         }
     }
 
@@ -119,66 +137,103 @@ impl Part {
         }
     }
 
-    /// Appends the part's kept nodes to `out` and its empty right leaves to `tail`, child and
-    /// index references moved to their final values (`index_offset`: the indices of the parts
-    /// before this one).
-    fn take_nodes(&mut self, out: &mut Vec<Node>, tail: &mut Vec<Node>, kept: u32, index_offset: &mut u32) {
+    /// Writes the part's kept nodes to `out` and its empty right leaves to `tail` (the part's
+    /// ranges of the two, exactly), child and index references moved to their final values.
+    fn take_nodes(&mut self, out: &mut [MaybeUninit<Node>], tail: &mut [MaybeUninit<Node>], kept: u32) {
         match self {
             Part::Whole(w) => {
+                let nodes = std::mem::take(&mut w.tree.nodes);
+                assert_eq!((out.len(), tail.len()), (nodes.len() - w.to_tail.count(), w.to_tail.count()));
                 let (mut next_kept, mut next_tail) = (w.kept_at, kept + w.tail_at);
-                let final_index: Vec<u32> = (0..w.tree.nodes.len())
+                let final_index: Vec<u32> = (0..nodes.len())
                     .map(|i| {
                         let slot = if w.to_tail.get(i) { &mut next_tail } else { &mut next_kept };
                         *slot += 1;
                         *slot - 1
                     })
                     .collect();
-                for (i, n) in std::mem::take(&mut w.tree.nodes).into_iter().enumerate() {
+                let (mut out, mut tail) = (out.iter_mut(), tail.iter_mut());
+                for (i, n) in nodes.into_iter().enumerate() {
                     let n = if n.is_leaf() {
-                        Node::leaf(n.first() + *index_offset, n.count())
+                        Node::leaf(n.first() + w.index_at, n.count())
                     } else {
                         Node::internal(n.axis(), n.split(), final_index[n.right_child() as usize])
                     };
-                    if w.to_tail.get(i) { tail.push(n) } else { out.push(n) }
+                    let slot = if w.to_tail.get(i) { tail.next() } else { out.next() };
+                    slot.expect("the plan sized the ranges").write(n);
                 }
-                *index_offset += w.tree.indices.len() as u32;
             }
-            Part::Split { axis, position, at, children } => {
-                debug_assert_eq!(out.len(), *at as usize);
-                out.push(Node::internal(*axis, *position, children[1].root_index(kept)));
-                children[0].take_nodes(out, tail, kept, index_offset);
-                children[1].take_nodes(out, tail, kept, index_offset);
+            Part::Split { axis, position, children, .. } => {
+                let [left, right] = &mut **children;
+                let right_first = right.first();
+                out[0].write(Node::internal(*axis, *position, right.root_index(kept)));
+                let left_first = left.first();
+                let (left_out, right_out) = out[1..].split_at_mut((right_first.kept - left_first.kept) as usize);
+                let (left_tail, right_tail) = tail.split_at_mut((right_first.tail - left_first.tail) as usize);
+                rayon::join(
+                    || left.take_nodes(left_out, left_tail, kept),
+                    || right.take_nodes(right_out, right_tail, kept),
+                );
             }
         }
     }
 
-    /// Appends the bounds of the part's kept nodes to `out` (those of the tail's leaves are
-    /// empty) and returns the bounds of its root.
-    fn take_bounds(&mut self, out: &mut Vec<Aabb>) -> Aabb {
+    /// Writes the bounds of the part's kept nodes to `out` (its range, exactly; those of the
+    /// tail's leaves are empty) and returns the bounds of its root.
+    fn take_bounds(&mut self, out: &mut [MaybeUninit<Aabb>]) -> Aabb {
         match self {
             Part::Whole(w) => {
                 let bounds = std::mem::take(&mut w.tree.bounds);
                 let root_bounds = bounds[0];
-                out.extend(bounds.into_iter().enumerate().filter(|(i, _)| !w.to_tail.get(*i)).map(|(_, b)| b));
+                let kept = bounds.into_iter().enumerate().filter(|(i, _)| !w.to_tail.get(*i)).map(|(_, b)| b);
+                let mut written = 0;
+                for (slot, b) in out.iter_mut().zip(kept) {
+                    slot.write(b);
+                    written += 1;
+                }
+                assert_eq!(written, out.len(), "the plan sized the range");
                 root_bounds
             }
             Part::Split { children, .. } => {
-                let me = out.len();
-                out.push(Aabb::EMPTY);
-                let bounds = children[0].take_bounds(out).union(&children[1].take_bounds(out));
-                out[me] = bounds;
+                let [left, right] = &mut **children;
+                let (me, rest) = out.split_first_mut().expect("a split part has a node");
+                let (left_out, right_out) = rest.split_at_mut((right.first().kept - left.first().kept) as usize);
+                let (l, r) = rayon::join(|| left.take_bounds(left_out), || right.take_bounds(right_out));
+                let bounds = l.union(&r);
+                me.write(bounds);
                 bounds
             }
         }
     }
 
-    /// Appends the part's primitive indices to `out`.
-    fn take_indices(&mut self, out: &mut Vec<u32>) {
+    /// Writes the part's primitive indices to `out` (its range, exactly).
+    fn take_indices(&mut self, out: &mut [MaybeUninit<u32>]) {
         match self {
-            Part::Whole(w) => out.extend(std::mem::take(&mut w.tree.indices)),
-            Part::Split { children, .. } => children.iter_mut().for_each(|c| c.take_indices(out)),
+            Part::Whole(w) => {
+                let indices = std::mem::take(&mut w.tree.indices);
+                assert_eq!(indices.len(), out.len(), "the plan sized the range");
+                for (slot, i) in out.iter_mut().zip(indices) {
+                    slot.write(i);
+                }
+            }
+            Part::Split { children, .. } => {
+                let [left, right] = &mut **children;
+                let (left_out, right_out) = out.split_at_mut((right.first().indices - left.first().indices) as usize);
+                rayon::join(|| left.take_indices(left_out), || right.take_indices(right_out));
+            }
         }
     }
+}
+
+/// A vector of `len` items, every one of them written by `fill` (which must write the whole
+/// slice it is given; the callers assert that their ranges are exactly the plan's sizes).
+fn filled<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
+    let mut v = Vec::with_capacity(len);
+    fill(&mut v.spare_capacity_mut()[..len]);
+    // SAFETY: `fill` wrote all `len` items: every part writes exactly its range (asserted
+    // where the items are written), and the parts' ranges tile the output.
+    unsafe { v.set_len(len) };
+    v
 }
 
 /// Which nodes of a depth-first subtree are empty leaves that are right children (`is_right`:
