@@ -68,6 +68,20 @@ pub struct KdTree {
     build_seconds: f64,
 }
 
+/// A reference for every triangle that can be hit (zero-area ones are left out), in mesh
+/// order. Collected at full length and then thinned: a parallel filter collects into pieces
+/// and concatenates them, which took about twice as long on the dragon.
+fn references(triangles: &[Triangle]) -> Vec<Prim> {
+    const DEGENERATE: u32 = u32::MAX;
+    let mut prims: Vec<Prim> = triangles
+        .par_iter()
+        .enumerate()
+        .map(|(i, t)| Prim { tri: if t.is_degenerate() { DEGENERATE } else { i as u32 }, bounds: t.bounds() })
+        .collect();
+    prims.retain(|p| p.tri != DEGENERATE);
+    prims
+}
+
 impl KdTree {
     /// Builds a tree over `mesh`. Zero-area triangles are left out (they can never be hit).
     ///
@@ -79,12 +93,7 @@ impl KdTree {
         }
         let start = Instant::now();
         let triangles: Vec<Triangle> = (0..mesh.triangle_count()).into_par_iter().map(|i| mesh.triangle(i)).collect();
-        let prims: Vec<Prim> = triangles
-            .par_iter()
-            .enumerate()
-            .filter(|(_, t)| !t.is_degenerate())
-            .map(|(i, t)| Prim { tri: i as u32, bounds: t.bounds() })
-            .collect();
+        let prims = references(&triangles);
         let root_box = prims.par_iter().map(|p| p.bounds).reduce(|| Aabb::EMPTY, |a, b| a.union(&b));
         let builder = Builder::new(&triangles, config, prims.len());
         let out = match config.strategy {
