@@ -314,7 +314,9 @@ impl NodeWork for EventNode {
 fn split_events(mut events: Vec<Event>, part: &Partition, axis: Axis) -> (Vec<Event>, Vec<Event>) {
     // Room for every event of the right child (at most two per reference), so the straddlers'
     // fresh events merge in place, plus the one slot the loop below may write past the last.
-    let mut right = vec![Event(0); part.right.len() * 2 + 1];
+    // Left uninitialized: zeroing it was a pass of its own over memory the loop overwrites.
+    let mut right: Vec<Event> = Vec::with_capacity(part.right.len() * 2 + 1);
+    let right_slots = right.as_mut_ptr();
     let (mut n_left, mut n_right) = (0, 0);
     for i in 0..events.len() {
         let e = events[i];
@@ -328,13 +330,15 @@ fn split_events(mut events: Vec<Event>, part: &Partition, axis: Axis) -> (Vec<Ev
         n_left += (r == ABSENT) as usize;
         // SAFETY: the right child has at most two events per reference it holds, and
         // `n_right` only grows for an event of a reference it holds, so before any write it is
-        // at most `2 * len`, and the list has `2 * len + 1` slots.
-        unsafe { *right.get_unchecked_mut(n_right) = e.with_prim(r) };
+        // at most `2 * len`, and the list has room for `2 * len + 1`.
+        unsafe { right_slots.add(n_right).write(e.with_prim(r)) };
         n_right += (l == ABSENT) as usize;
     }
     let mut left = events;
     left.truncate(n_left);
-    right.truncate(n_right);
+    // SAFETY: the first `n_right` slots were written above (each slot below `n_right` was
+    // written when `n_right` passed it).
+    unsafe { right.set_len(n_right) };
     let mut fresh = Vec::with_capacity(part.straddlers.len() * 2);
     for (kept, prims, side) in [(&mut left, &part.left, 0), (&mut right, &part.right, 1)] {
         fresh.clear();
