@@ -565,6 +565,11 @@ impl TreeFigures {
 /// Runs `kdray bench-build` on `options.meshes`: one row per mesh and strategy, plus one for
 /// Embree's high-quality build when the `embree` feature is on. `memory` is the installed
 /// global allocator, if any, for the peak figures.
+///
+/// The repeats go round by round: each round builds the mesh once with every strategy and then
+/// with Embree, and each row keeps its fastest build. The shared machine has slow spells of
+/// seconds, and taking all of one engine's builds before the other's let such a spell fall on
+/// one engine alone.
 pub fn run_build_bench(
     options: &BuildOptions,
     memory: Option<&CountingAllocator>,
@@ -575,14 +580,29 @@ pub fn run_build_bench(
     for path in &options.meshes {
         let mesh = Mesh::load(path)?;
         let label = file_label(path);
-        for &strategy in &options.strategies {
-            let config = BuildConfig { strategy, ..options.build };
-            let row = pool.install(|| kdray_build_row(&mesh, &label, &config, options.repeat, threads, memory));
+        let configs: Vec<BuildConfig> =
+            options.strategies.iter().map(|&strategy| BuildConfig { strategy, ..options.build }).collect();
+        let mut fastest: Vec<Option<KdTree>> = configs.iter().map(|_| None).collect();
+        let mut embree = EmbreeBuilds::new();
+        for _ in 0..options.repeat.max(1) {
+            for (config, best) in configs.iter().zip(&mut fastest) {
+                let tree = pool.install(|| KdTree::build(&mesh, config));
+                if best.as_ref().is_none_or(|b| tree.build_seconds() < b.build_seconds()) {
+                    *best = Some(tree);
+                }
+            }
+            pool.install(|| embree.build(&mesh, threads))?;
+        }
+        for (config, tree) in configs.iter().zip(fastest) {
+            let tree = tree.expect("at least one build per strategy");
+            // The peak comes from one more build, since counting allocations slows a parallel
+            // build down (see `CountingAllocator`).
+            let peak = memory.map(|m| m.measure(|| pool.install(|| KdTree::build(&mesh, config))).1);
+            let row = kdray_build_row(&tree, &label, config, threads, peak);
             on_row(&row);
             rows.push(row);
         }
-        if let Some(row) = pool.install(|| embree_build_row(&mesh, &label, options.repeat, threads)) {
-            let row = row?;
+        if let Some(row) = embree.row(&mesh, &label, threads) {
             on_row(&row);
             rows.push(row);
         }
@@ -590,26 +610,9 @@ pub fn run_build_bench(
     Ok(rows)
 }
 
-fn kdray_build_row(
-    mesh: &Mesh,
-    label: &str,
-    config: &BuildConfig,
-    repeat: usize,
-    threads: usize,
-    memory: Option<&CountingAllocator>,
-) -> BuildRow {
-    // The fastest of the timed builds; the peak comes from one more build, since counting
-    // allocations slows a parallel build down (see `CountingAllocator`).
-    let mut tree = KdTree::build(mesh, config);
-    for _ in 1..repeat {
-        let again = KdTree::build(mesh, config);
-        if again.build_seconds() < tree.build_seconds() {
-            tree = again;
-        }
-    }
-    let peak = memory.map(|m| m.measure(|| KdTree::build(mesh, config)).1);
+fn kdray_build_row(tree: &KdTree, label: &str, config: &BuildConfig, threads: usize, peak: Option<usize>) -> BuildRow {
     let stats = tree.stats();
-    let n = mesh.triangle_count();
+    let n = tree.triangles().len();
     BuildRow {
         mesh: label.into(),
         engine: "kdray".into(),
@@ -624,40 +627,61 @@ fn kdray_build_row(
     }
 }
 
-/// Embree's high-quality build of `mesh`, when the `embree` feature is on. Its memory goes
-/// through its own allocator, so the figures come from its memory monitor callback.
+/// The fastest of Embree's high-quality builds of a mesh so far, when the `embree` feature is
+/// on. Its memory goes through its own allocator, so the figures come from its memory monitor
+/// callback.
 #[cfg(feature = "embree")]
-fn embree_build_row(mesh: &Mesh, label: &str, repeat: usize, threads: usize) -> Option<Result<BuildRow>> {
-    use crate::engines::embree::EmbreeEngine;
-    let build = || -> Result<BuildRow> {
-        let mut best: Option<(EmbreeEngine, f64)> = None;
-        for _ in 0..repeat.max(1) {
-            let (engine, seconds) = EmbreeEngine::new(mesh, threads, false)?;
-            if best.as_ref().is_none_or(|b| seconds < b.1) {
-                best = Some((engine, seconds));
-            }
+struct EmbreeBuilds(Option<(crate::engines::embree::EmbreeEngine, f64)>);
+
+#[cfg(feature = "embree")]
+impl EmbreeBuilds {
+    fn new() -> EmbreeBuilds {
+        EmbreeBuilds(None)
+    }
+
+    fn build(&mut self, mesh: &Mesh, threads: usize) -> Result<()> {
+        let (engine, seconds) = crate::engines::embree::EmbreeEngine::new(mesh, threads, false)?;
+        if self.0.as_ref().is_none_or(|b| seconds < b.1) {
+            self.0 = Some((engine, seconds));
         }
-        let (engine, seconds) = best.expect("at least one build");
+        Ok(())
+    }
+
+    fn row(&self, mesh: &Mesh, label: &str, threads: usize) -> Option<BuildRow> {
+        let (engine, seconds) = self.0.as_ref()?;
         let n = mesh.triangle_count();
-        Ok(BuildRow {
+        Some(BuildRow {
             mesh: label.into(),
             engine: "embree".into(),
             strategy: "high-quality".into(),
             triangles: n,
             threads,
-            build_s: seconds,
+            build_s: *seconds,
             triangles_per_s: n as f64 / seconds.max(f64::MIN_POSITIVE),
             tree: None,
             bytes_per_triangle: Some(engine.structure_bytes() as f64 / n.max(1) as f64),
             peak_build_bytes: Some(engine.build_peak_bytes()),
         })
-    };
-    Some(build())
+    }
 }
 
+/// Without the `embree` feature there are no Embree builds.
 #[cfg(not(feature = "embree"))]
-fn embree_build_row(_: &Mesh, _: &str, _: usize, _: usize) -> Option<Result<BuildRow>> {
-    None
+struct EmbreeBuilds;
+
+#[cfg(not(feature = "embree"))]
+impl EmbreeBuilds {
+    fn new() -> EmbreeBuilds {
+        EmbreeBuilds
+    }
+
+    fn build(&mut self, _: &Mesh, _: usize) -> Result<()> {
+        Ok(())
+    }
+
+    fn row(&self, _: &Mesh, _: &str, _: usize) -> Option<BuildRow> {
+        None
+    }
 }
 
 /// Human-readable megabytes.
