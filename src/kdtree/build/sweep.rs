@@ -11,6 +11,7 @@
 
 use super::{Builder, NodeWork, Prim, Split, sides};
 use crate::geometry::{Aabb, Axis, Triangle};
+use std::mem::MaybeUninit;
 
 const END: u64 = 0;
 const PLANAR: u64 = 1;
@@ -248,6 +249,127 @@ struct Partition {
 /// Index of a reference in a child it does not go to.
 const ABSENT: u32 = u32::MAX;
 
+/// Nodes with at least this many references hand their references over in two halves at
+/// once: at the root, a serial hand-over left one of the two threads idle for 17 ms.
+const PARALLEL_HANDOVER_MIN: usize = 128 * 1024;
+
+impl Partition {
+    /// Hands `prims` to the children of `split`, clipping the straddlers to `cells`.
+    ///
+    /// The children's lists are allocated at the sizes the sweep counted (`split.n_left` and
+    /// `split.n_right`, by the rule [`Side::of`] follows) and filled in place; big nodes fill
+    /// them from two halves of `prims` at once, the second half's references after the
+    /// first's, so the result is the same either way.
+    fn new(builder: &Builder, prims: &[Prim], split: &Split, cells: [&Aabb; 2]) -> Partition {
+        let (n, n_left, n_right) = (prims.len(), split.n_left, split.n_right);
+        let mut left = Vec::with_capacity(n_left);
+        let mut right = Vec::with_capacity(n_right);
+        let mut index = Vec::with_capacity(n);
+        let hand_over =
+            |prims: &[Prim], first: usize, out: Outputs| hand_over(builder, split, cells, prims, first, out);
+        let outputs = Outputs {
+            left: &mut left.spare_capacity_mut()[..n_left],
+            right: &mut right.spare_capacity_mut()[..n_right],
+            index: &mut index.spare_capacity_mut()[..n],
+            left_at: 0,
+            right_at: 0,
+        };
+        let straddlers = if n >= PARALLEL_HANDOVER_MIN {
+            let half = n / 2;
+            let (first, second) = prims.split_at(half);
+            let (to_first, to_second) = outputs.split(first, split);
+            let (mut a, b) = rayon::join(|| hand_over(first, 0, to_first), || hand_over(second, half, to_second));
+            a.extend(b);
+            a
+        } else {
+            hand_over(prims, 0, outputs)
+        };
+        // SAFETY: `hand_over` wrote every slot of the outputs it was given (it asserts so),
+        // and those tile the first `n_left`, `n_right` and `n` slots.
+        unsafe {
+            left.set_len(n_left);
+            right.set_len(n_right);
+            index.set_len(n);
+        }
+        Partition { left, right, index, straddlers }
+    }
+}
+
+/// Where a run of a node's references goes: its slots of the children's lists and of the
+/// index, and the positions in the children of the first of those slots.
+struct Outputs<'a> {
+    left: &'a mut [MaybeUninit<Prim>],
+    right: &'a mut [MaybeUninit<Prim>],
+    index: &'a mut [MaybeUninit<[u32; 2]>],
+    left_at: u32,
+    right_at: u32,
+}
+
+impl<'a> Outputs<'a> {
+    /// The outputs of `first` (a leading run of the references these outputs are for) and of
+    /// the rest.
+    fn split(self, first: &[Prim], split: &Split) -> (Outputs<'a>, Outputs<'a>) {
+        let (mut to_left, mut to_right) = (0, 0);
+        for p in first {
+            let side = Side::of(&p.bounds, split);
+            to_left += (side != Side::Right) as usize;
+            to_right += (side != Side::Left) as usize;
+        }
+        let (left_a, left_b) = self.left.split_at_mut(to_left);
+        let (right_a, right_b) = self.right.split_at_mut(to_right);
+        let (index_a, index_b) = self.index.split_at_mut(first.len());
+        (
+            Outputs { left: left_a, right: right_a, index: index_a, left_at: self.left_at, right_at: self.right_at },
+            Outputs {
+                left: left_b,
+                right: right_b,
+                index: index_b,
+                left_at: self.left_at + to_left as u32,
+                right_at: self.right_at + to_right as u32,
+            },
+        )
+    }
+}
+
+/// Hands a run of a node's references (`prims`, the first at index `first` of the node) to the
+/// children, filling `out` exactly; returns the node indices of the straddlers among them.
+fn hand_over(
+    builder: &Builder,
+    split: &Split,
+    cells: [&Aabb; 2],
+    prims: &[Prim],
+    first: usize,
+    out: Outputs,
+) -> Vec<usize> {
+    let mut straddlers = Vec::new();
+    let (mut left, mut right) = (out.left.iter_mut(), out.right.iter_mut());
+    let (mut left_at, mut right_at) = (out.left_at, out.right_at);
+    let counted = "the sweep's counts follow the hand-over's rule";
+    for ((i, p), slot) in prims.iter().enumerate().zip(out.index.iter_mut()) {
+        let side = Side::of(&p.bounds, split);
+        let (mut to_left, mut to_right) = (*p, *p);
+        if side == Side::Both {
+            let triangle = &builder.triangles[p.tri as usize];
+            [to_left, to_right] = clip_into_halves(triangle, p, split.axis, cells);
+            straddlers.push(first + i);
+        }
+        let mut index = [ABSENT; 2];
+        if side != Side::Right {
+            index[0] = left_at;
+            left_at += 1;
+            left.next().expect(counted).write(to_left);
+        }
+        if side != Side::Left {
+            index[1] = right_at;
+            right_at += 1;
+            right.next().expect(counted).write(to_right);
+        }
+        slot.write(index);
+    }
+    assert!(left.next().is_none() && right.next().is_none() && out.index.len() == prims.len(), "{counted}");
+    straddlers
+}
+
 impl NodeWork for EventNode {
     fn len(&self) -> usize {
         self.prims.len()
@@ -267,32 +389,8 @@ impl NodeWork for EventNode {
             let empty = EventNode { prims: Vec::new(), events: [Vec::new(), Vec::new(), Vec::new()] };
             return if split.n_left == 0 { (empty, self) } else { (self, empty) };
         }
+        let part = Partition::new(builder, &self.prims, split, [left_cell, right_cell]);
         let n = self.prims.len();
-        let mut part = Partition {
-            left: Vec::with_capacity(split.n_left),
-            right: Vec::with_capacity(split.n_right),
-            index: Vec::with_capacity(n),
-            straddlers: Vec::new(),
-        };
-        for (i, p) in self.prims.iter().enumerate() {
-            let side = Side::of(&p.bounds, split);
-            let (mut to_left, mut to_right) = (*p, *p);
-            if side == Side::Both {
-                let triangle = &builder.triangles[p.tri as usize];
-                [to_left, to_right] = clip_into_halves(triangle, p, split.axis, [left_cell, right_cell]);
-                part.straddlers.push(i);
-            }
-            let mut index = [ABSENT; 2];
-            if side != Side::Right {
-                index[0] = part.left.len() as u32;
-                part.left.push(to_left);
-            }
-            if side != Side::Left {
-                index[1] = part.right.len() as u32;
-                part.right.push(to_right);
-            }
-            part.index.push(index);
-        }
         let [(lx, rx), (ly, ry), (lz, rz)] =
             map_axes_with(n, self.events, |axis, events| split_events(events, &part, axis));
         (EventNode { prims: part.left, events: [lx, ly, lz] }, EventNode { prims: part.right, events: [rx, ry, rz] })
