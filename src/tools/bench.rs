@@ -231,22 +231,6 @@ fn compare(
     (count, examples)
 }
 
-/// Times `f` on `rays` `passes` times (at least once) after a short untimed warm-up on their
-/// first few; returns the first pass's answers (every pass gives the same) and the fastest
-/// pass's seconds.
-fn timed(rays: &[Ray], passes: usize, f: impl Fn(&[Ray]) -> Answers) -> (Answers, f64) {
-    let _ = f(&rays[..rays.len().min(WARMUP_RAYS)]);
-    let start = Instant::now();
-    let answers = f(rays);
-    let mut fastest = start.elapsed().as_secs_f64();
-    for _ in 1..passes {
-        let start = Instant::now();
-        drop(f(rays));
-        fastest = fastest.min(start.elapsed().as_secs_f64());
-    }
-    (answers, fastest)
-}
-
 /// `n` indices spread evenly over `0..len` (all of them when `n >= len`). Camera rays come
 /// row by row, so the first `n` would all be from the top of the picture.
 pub fn sample_indices(len: usize, n: usize) -> Vec<usize> {
@@ -307,7 +291,7 @@ impl RowContext<'_> {
         query: Query,
         build_s: Option<f64>,
         seconds: f64,
-        (compared, disagreements, examples): (usize, usize, Vec<Disagreement>),
+        (compared, disagreements, examples): Check,
         sampled: Option<usize>,
     ) -> EngineRun {
         let rays = self.batch.rays.len();
@@ -369,37 +353,110 @@ fn bench_mesh(
             passes: options.repeat.max(1), // `timed` runs at least once
         };
         let first = rows.len();
-        let reference = run_kdray(&cx, &tree, rows);
+        let contenders = contenders(&tree, &competitors);
+        let (seconds, checks, reference) = race(&contenders, &batch.rays, cx.passes);
+        let row = |i: usize| {
+            let (c, check) = (&contenders[i], checks[i].clone());
+            cx.row(c.name.clone(), c.query, Some(c.build_s), seconds[i], check, None)
+        };
+        let kdray_paths = contenders.iter().take_while(|c| c.kdray).count();
+        rows.extend((0..kdray_paths).map(row));
         rows.push(run_brute(&cx, &brute, &reference, options.brute_sample));
-        for engine in &competitors {
-            for query in [Query::Closest, Query::AnyHit] {
-                rows.push(run_engine(&cx, engine, query, &reference));
-            }
-        }
+        rows.extend((kdray_paths..contenders.len()).map(row));
         fill_ratios(&mut rows[first..]);
         on_batch(&rows[first..]);
     }
     Ok(())
 }
 
-/// Runs kdray's paths, pushes their rows and returns the reference closest hits.
-fn run_kdray(cx: &RowContext, tree: &KdTree, rows: &mut Vec<EngineRun>) -> Vec<Option<Hit>> {
-    let rays = &cx.batch.rays;
-    let mut reference: Vec<Option<Hit>> = Vec::new();
-    for (i, path) in kdray_paths().into_iter().enumerate() {
-        let (answers, seconds) = timed(rays, cx.passes, |r| (path.run)(tree, r));
-        let check = if i == 0 {
-            let Answers::Closest(hits) = answers else { unreachable!("the first kdray path is the closest-hit one") };
-            reference = hits;
-            (0, 0, vec![])
-        } else {
-            let (n, examples) = compare(&reference, &answers, None, Tolerance::Exact);
-            (rays.len(), n, examples)
-        };
-        rows.push(cx.row(path.name.into(), path.query, Some(tree.build_seconds()), seconds, check, None));
-    }
-    reference
+/// One timed query path of a batch: one of kdray's or a competitor's.
+struct Contender<'a> {
+    name: String,
+    query: Query,
+    /// kdray's own path (kdray's paths come first, the first of all is the reference).
+    kdray: bool,
+    build_s: f64,
+    /// How its answers must match the reference.
+    tolerance: Tolerance,
+    run: QueryFn<'a>,
 }
+
+/// A query over a batch of rays.
+type QueryFn<'a> = Box<dyn Fn(&[Ray]) -> Answers + 'a>;
+
+/// kdray's paths, then every competitor's closest-hit and any-hit queries.
+fn contenders<'a>(tree: &'a KdTree, competitors: &'a [Engine]) -> Vec<Contender<'a>> {
+    let mut out: Vec<Contender> = kdray_paths()
+        .into_iter()
+        .map(|p| Contender {
+            name: p.name.into(),
+            query: p.query,
+            kdray: true,
+            build_s: tree.build_seconds(),
+            tolerance: Tolerance::Exact,
+            run: Box::new(move |r| (p.run)(tree, r)),
+        })
+        .collect();
+    for engine in competitors {
+        let e = engine.intersector.as_ref();
+        for query in [Query::Closest, Query::AnyHit] {
+            out.push(Contender {
+                name: match query {
+                    Query::Closest => engine.name.to_string(),
+                    Query::AnyHit => format!("{} any-hit", engine.name),
+                },
+                query,
+                kdray: false,
+                build_s: engine.build_seconds,
+                tolerance: Tolerance::Foreign,
+                run: match query {
+                    Query::Closest => Box::new(move |r| Answers::Closest(e.intersect_all(r))),
+                    Query::AnyHit => Box::new(move |r| Answers::AnyHit(e.occluded_all(r))),
+                },
+            });
+        }
+    }
+    out
+}
+
+/// Times every contender on `rays`, `passes` rounds (at least one) in which each runs once,
+/// after a short untimed warm-up on the first few rays before its first run. Going round by
+/// round lets the shared machine's slow spells of a few seconds fall on all contenders alike,
+/// where timing all of one contender's passes before the next let a spell fall on one alone.
+/// Returns each contender's fastest pass, the check of its first pass's answers against the
+/// reference (the first contender's), and the reference closest hits.
+fn race(contenders: &[Contender], rays: &[Ray], passes: usize) -> (Vec<f64>, Vec<Check>, Vec<Option<Hit>>) {
+    let mut fastest = vec![f64::INFINITY; contenders.len()];
+    let mut checks = Vec::with_capacity(contenders.len());
+    let mut reference = Vec::new();
+    for round in 0..passes.max(1) {
+        for (i, c) in contenders.iter().enumerate() {
+            if round == 0 {
+                drop((c.run)(&rays[..rays.len().min(WARMUP_RAYS)]));
+            }
+            let start = Instant::now();
+            let answers = (c.run)(rays);
+            fastest[i] = fastest[i].min(start.elapsed().as_secs_f64());
+            if round > 0 {
+                continue;
+            }
+            if i == 0 {
+                let Answers::Closest(hits) = answers else {
+                    unreachable!("the first kdray path is the closest-hit one")
+                };
+                reference = hits;
+                checks.push((0, 0, vec![]));
+            } else {
+                let (n, examples) = compare(&reference, &answers, None, c.tolerance);
+                checks.push((rays.len(), n, examples));
+            }
+        }
+    }
+    (fastest, checks, reference)
+}
+
+/// Rays compared, disagreements among them, and the first few.
+type Check = (usize, usize, Vec<Disagreement>);
 
 /// Brute force on an even sample of the rays; its disagreements are kdray's errors, so they
 /// must be zero.
@@ -413,21 +470,6 @@ fn run_brute(cx: &RowContext, brute: &BruteForce, reference: &[Option<Hit>], sam
     let (n, examples) = compare(reference, &answers, Some(&indices), Tolerance::Exact);
     let name = format!("brute force (sampled {}, extrapolated)", sampled.len());
     cx.row(name, Query::Closest, None, seconds, (sampled.len(), n, examples), Some(sampled.len()))
-}
-
-fn run_engine(cx: &RowContext, engine: &Engine, query: Query, reference: &[Option<Hit>]) -> EngineRun {
-    let rays = &cx.batch.rays;
-    let e = engine.intersector.as_ref();
-    let (answers, seconds) = match query {
-        Query::Closest => timed(rays, cx.passes, |r| Answers::Closest(e.intersect_all(r))),
-        Query::AnyHit => timed(rays, cx.passes, |r| Answers::AnyHit(e.occluded_all(r))),
-    };
-    let (n, examples) = compare(reference, &answers, None, Tolerance::Foreign);
-    let name = match query {
-        Query::Closest => engine.name.to_string(),
-        Query::AnyHit => format!("{} any-hit", engine.name),
-    };
-    cx.row(name, query, Some(engine.build_seconds), seconds, (rays.len(), n, examples), None)
 }
 
 /// Name of kdray's closest-hit path without packets.
