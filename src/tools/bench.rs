@@ -913,6 +913,43 @@ mod tests {
     }
 
     #[test]
+    fn race_goes_round_by_round_and_checks_the_first_round() {
+        use crate::geometry::Vec3;
+        use std::cell::RefCell;
+        use std::rc::Rc;
+        let log = Rc::new(RefCell::new(Vec::new()));
+        let rays = vec![Ray::new(Vec3::ZERO, Vec3::X); 5000];
+        let contender = |name: &'static str, answer: Option<Hit>| {
+            let log = Rc::clone(&log);
+            Contender {
+                name: name.into(),
+                query: Query::Closest,
+                kdray: name == "reference",
+                build_s: 0.0,
+                tolerance: Tolerance::Exact,
+                run: Box::new(move |r: &[Ray]| {
+                    log.borrow_mut().push((name, r.len()));
+                    Answers::Closest(vec![answer; r.len()])
+                }),
+            }
+        };
+        let contenders = [contender("reference", hit(1, 2.0)), contender("other", hit(1, 2.5))];
+        let (seconds, checks, reference) = race(&contenders, &rays, 3);
+        let warm = WARMUP_RAYS;
+        let expected =
+            [("reference", warm), ("reference", 5000), ("other", warm), ("other", 5000), ("reference", 5000)];
+        assert_eq!(log.borrow()[..5], expected);
+        assert_eq!(log.borrow()[5..], [("other", 5000), ("reference", 5000), ("other", 5000)]);
+        assert_eq!(seconds.len(), 2);
+        assert!(seconds.iter().all(|s| s.is_finite()));
+        assert_eq!(reference, vec![hit(1, 2.0); 5000]);
+        assert_eq!((checks[0].0, checks[0].1), (0, 0));
+        // Every answer of the other contender differs in t: all 5,000 disagree.
+        assert_eq!((checks[1].0, checks[1].1), (5000, 5000));
+        assert_eq!(checks[1].2.len(), EXAMPLES);
+    }
+
+    #[test]
     fn ratios_compare_like_with_like() {
         let mut rows = vec![
             run("kdray", Query::Closest, 10.0),
