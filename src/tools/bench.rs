@@ -350,19 +350,20 @@ fn bench_mesh(
             triangles: mesh.triangle_count(),
             batch: &batch,
             threads,
-            passes: options.repeat.max(1), // `timed` runs at least once
+            passes: options.repeat.max(1), // every contender runs at least once
         };
         let first = rows.len();
         let contenders = contenders(&tree, &competitors);
         let (seconds, checks, reference) = race(&contenders, &batch.rays, cx.passes);
-        let row = |i: usize| {
-            let (c, check) = (&contenders[i], checks[i].clone());
-            cx.row(c.name.clone(), c.query, Some(c.build_s), seconds[i], check, None)
-        };
-        let kdray_paths = contenders.iter().take_while(|c| c.kdray).count();
-        rows.extend((0..kdray_paths).map(row));
-        rows.push(run_brute(&cx, &brute, &reference, options.brute_sample));
-        rows.extend((kdray_paths..contenders.len()).map(row));
+        let mut runs: Vec<EngineRun> = contenders
+            .iter()
+            .zip(seconds)
+            .zip(checks)
+            .map(|((c, seconds), check)| cx.row(c.name.clone(), c.query, Some(c.build_s), seconds, check, None))
+            .collect();
+        // Brute force's row goes after kdray's paths, which come first among the contenders.
+        runs.insert(kdray_paths().len(), run_brute(&cx, &brute, &reference, options.brute_sample));
+        rows.extend(runs);
         fill_ratios(&mut rows[first..]);
         on_batch(&rows[first..]);
     }
@@ -373,8 +374,6 @@ fn bench_mesh(
 struct Contender<'a> {
     name: String,
     query: Query,
-    /// kdray's own path (kdray's paths come first, the first of all is the reference).
-    kdray: bool,
     build_s: f64,
     /// How its answers must match the reference.
     tolerance: Tolerance,
@@ -384,14 +383,14 @@ struct Contender<'a> {
 /// A query over a batch of rays.
 type QueryFn<'a> = Box<dyn Fn(&[Ray]) -> Answers + 'a>;
 
-/// kdray's paths, then every competitor's closest-hit and any-hit queries.
+/// kdray's paths (the first of them is the reference), then every competitor's closest-hit and
+/// any-hit queries.
 fn contenders<'a>(tree: &'a KdTree, competitors: &'a [Engine]) -> Vec<Contender<'a>> {
     let mut out: Vec<Contender> = kdray_paths()
         .into_iter()
         .map(|p| Contender {
             name: p.name.into(),
             query: p.query,
-            kdray: true,
             build_s: tree.build_seconds(),
             tolerance: Tolerance::Exact,
             run: Box::new(move |r| (p.run)(tree, r)),
@@ -406,7 +405,6 @@ fn contenders<'a>(tree: &'a KdTree, competitors: &'a [Engine]) -> Vec<Contender<
                     Query::AnyHit => format!("{} any-hit", engine.name),
                 },
                 query,
-                kdray: false,
                 build_s: engine.build_seconds,
                 tolerance: Tolerance::Foreign,
                 run: match query {
@@ -924,7 +922,6 @@ mod tests {
             Contender {
                 name: name.into(),
                 query: Query::Closest,
-                kdray: name == "reference",
                 build_s: 0.0,
                 tolerance: Tolerance::Exact,
                 run: Box::new(move |r: &[Ray]| {

@@ -184,14 +184,12 @@ impl Part {
         match self {
             Part::Whole(w) => {
                 let bounds = std::mem::take(&mut w.tree.bounds);
+                assert_eq!(out.len(), bounds.len() - w.to_tail.count(), "the plan sized the range");
                 let root_bounds = bounds[0];
                 let kept = bounds.into_iter().enumerate().filter(|(i, _)| !w.to_tail.get(*i)).map(|(_, b)| b);
-                let mut written = 0;
                 for (slot, b) in out.iter_mut().zip(kept) {
                     slot.write(b);
-                    written += 1;
                 }
-                assert_eq!(written, out.len(), "the plan sized the range");
                 root_bounds
             }
             Part::Split { children, .. } => {

@@ -265,8 +265,7 @@ impl Partition {
         let mut left = Vec::with_capacity(n_left);
         let mut right = Vec::with_capacity(n_right);
         let mut index = Vec::with_capacity(n);
-        let hand_over =
-            |prims: &[Prim], first: usize, out: Outputs| hand_over(builder, split, cells, prims, first, out);
+        let run = |prims: &[Prim], first: usize, out: Outputs| hand_over(builder, split, cells, prims, first, out);
         let outputs = Outputs {
             left: &mut left.spare_capacity_mut()[..n_left],
             right: &mut right.spare_capacity_mut()[..n_right],
@@ -278,11 +277,11 @@ impl Partition {
             let half = n / 2;
             let (first, second) = prims.split_at(half);
             let (to_first, to_second) = outputs.split(first, split);
-            let (mut a, b) = rayon::join(|| hand_over(first, 0, to_first), || hand_over(second, half, to_second));
+            let (mut a, b) = rayon::join(|| run(first, 0, to_first), || run(second, half, to_second));
             a.extend(b);
             a
         } else {
-            hand_over(prims, 0, outputs)
+            run(prims, 0, outputs)
         };
         // SAFETY: `hand_over` wrote every slot of the outputs it was given (it asserts so),
         // and those tile the first `n_left`, `n_right` and `n` slots.
