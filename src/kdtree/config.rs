@@ -73,6 +73,8 @@ pub struct BuildConfig {
     /// Cost of visiting one internal node, relative to `cost_intersection`. The default, 1.5
     /// (a node step costs one and a half triangle tests), was measured for kdray's traversal;
     /// `docs/build.md` has the numbers. pbrt's and the original specification's ratio is 1:80.
+    /// Scanned meshes (many small triangles) trace faster with about 4, architectural scenes
+    /// with the default.
     pub cost_traversal: f32,
     /// Cost of one ray/triangle test (default 1).
     pub cost_intersection: f32,
