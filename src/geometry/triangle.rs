@@ -197,45 +197,56 @@ fn round_up(x: f64) -> f32 {
     if (f as f64) < x { f.next_up() } else { f }
 }
 
-/// A triangle stored by coordinate, for [`PreparedRay::intersect_lanes`]: lane `i` of `x`, `y`
-/// and `z` holds vertex `i` (`a`, `b`, `c`), lane 3 is zero. 48 bytes, 16-byte aligned, so one
-/// SSE load brings a coordinate of all three vertices.
+/// A triangle stored by coordinate, for [`PreparedRay::intersect_lanes`]: the x coordinates of
+/// vertices `a`, `b`, `c`, then their y and their z coordinates. 36 bytes; each coordinate of
+/// the three vertices comes into SIMD lanes 0-2 with one unaligned load (see
+/// [`TriangleLanes::lanes`]).
 ///
 /// ```
 /// use kdray::geometry::{Triangle, TriangleLanes, Vec3};
 /// let t = Triangle::new(Vec3::ZERO, Vec3::X, Vec3::Y);
 /// assert_eq!(TriangleLanes::new(&t).triangle(), t);
+/// assert_eq!(TriangleLanes::new(&t).coordinate(0), [0.0, 1.0, 0.0]);
 /// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
 pub struct TriangleLanes {
-    x: Vec4,
-    y: Vec4,
-    z: Vec4,
+    coords: [f32; 9],
 }
+
+const _: () = assert!(std::mem::size_of::<TriangleLanes>() == 36);
 
 impl TriangleLanes {
     /// The lanes of `t`.
     pub fn new(t: &Triangle) -> TriangleLanes {
-        TriangleLanes {
-            x: Vec4::new(t.a.x, t.b.x, t.c.x, 0.0),
-            y: Vec4::new(t.a.y, t.b.y, t.c.y, 0.0),
-            z: Vec4::new(t.a.z, t.b.z, t.c.z, 0.0),
-        }
+        let (a, b, c) = (t.a, t.b, t.c);
+        TriangleLanes { coords: [a.x, b.x, c.x, a.y, b.y, c.y, a.z, b.z, c.z] }
     }
 
-    /// Coordinate `axis` of the three vertices (and the zero lane).
+    /// Coordinate `axis` of the three vertices.
     ///
     /// # Panics
     /// If `axis` is not 0, 1 or 2.
     #[inline(always)]
-    pub fn coordinate(&self, axis: usize) -> &[f32; 4] {
-        [&self.x, &self.y, &self.z][axis].as_ref()
+    pub fn coordinate(&self, axis: usize) -> [f32; 3] {
+        let c = &self.coords[3 * axis..3 * axis + 3];
+        [c[0], c[1], c[2]]
+    }
+
+    /// The x, y and z coordinates of the three vertices in lanes 0-2; lane 3 holds whatever
+    /// follows (another coordinate), which the tests never read. Three loads of four floats
+    /// from inside the nine: x and y as they lie, z from one float earlier, rotated.
+    #[inline(always)]
+    pub fn lanes(&self) -> [Vec4; 3] {
+        let c = &self.coords;
+        [Vec4::from_slice(&c[0..4]), Vec4::from_slice(&c[3..7]), Vec4::from_slice(&c[5..9]).yzwx()]
     }
 
     /// The triangle back.
     #[inline]
     pub fn triangle(&self) -> Triangle {
-        let vertex = |i: usize| Vec3::new(self.x[i], self.y[i], self.z[i]);
+        let [x, y, z] = [0, 1, 2].map(|k| self.coordinate(k));
+        let vertex = |i: usize| Vec3::new(x[i], y[i], z[i]);
         Triangle::new(vertex(0), vertex(1), vertex(2))
     }
 }
@@ -374,7 +385,8 @@ impl PreparedRay {
     /// ```
     #[inline(always)]
     pub fn intersect_lanes(&self, tri: &TriangleLanes, tmin: f32, tmax: f32) -> Option<TriangleHit> {
-        let rel = [tri.x - self.origin.x, tri.y - self.origin.y, tri.z - self.origin.z];
+        let [x, y, z] = tri.lanes();
+        let rel = [x - self.origin.x, y - self.origin.y, z - self.origin.z];
         let (rel_x, rel_y, rel_z) = (rel[self.kx], rel[self.ky], rel[self.kz]);
         // Lane i: vertex i's sheared coordinates, as the scalar test's ax/bx/cx and ay/by/cy.
         let sheared_x = rel_x - self.sx * rel_z;

@@ -47,7 +47,7 @@ use std::time::Instant;
 /// at the same position, in the layout of the SIMD test ([`TriangleLanes`]): a leaf's
 /// triangles are then one run of memory, where reading them through their indices cost a
 /// cache miss each (the copies made single rays 1.15x to 1.3x faster on the dragon's
-/// scattered rays; 48 bytes per reference, counted in [`TreeStats::memory_bytes`]).
+/// scattered rays; 36 bytes per reference, counted in [`TreeStats::memory_bytes`]).
 #[derive(Clone, Debug)]
 pub struct KdTree {
     nodes: Vec<Node>,
