@@ -10,52 +10,38 @@
 //! [--kinds camera,diffuse,random] [--count 300000] [--rounds 5]`
 //!
 //! `docs/build.md` ("Why the defaults are what they are") gives this report's figures.
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Result, ensure};
+use clap::Parser;
+use clap::builder::RangedU64ValueParser;
 use kdray::geometry::{Hit, Ray};
 use kdray::kdtree::{BuildConfig, KdTree};
 use kdray::mesh::Mesh;
 use kdray::query::Intersector;
 use kdray::tools::rays::{RayKind, generate};
+use std::path::PathBuf;
 use std::time::Instant;
 
+/// Query speed of trees built with different traversal costs, side by side.
+#[derive(Parser)]
 struct Options {
-    mesh: String,
+    /// The mesh.
+    mesh: PathBuf,
+    /// Traversal costs `C_t` to compare, comma-separated; ratios are against the first.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_value = "1.5,2.5,4")]
     costs: Vec<f32>,
+    /// Ray kinds, comma-separated: camera, diffuse, random.
+    #[arg(long, value_delimiter = ',', value_parser = parse_kind, default_value = "camera,diffuse,random")]
     kinds: Vec<RayKind>,
+    /// Rays per kind.
+    #[arg(long, default_value_t = 300_000, value_parser = RangedU64ValueParser::<usize>::new().range(1..))]
     count: usize,
+    /// Passes per tree and way of tracing; each keeps its fastest.
+    #[arg(long, default_value_t = 5, value_parser = RangedU64ValueParser::<usize>::new().range(1..))]
     rounds: usize,
 }
 
-fn parse_options() -> Result<Options> {
-    let mut args = std::env::args().skip(1);
-    let mut options = Options {
-        mesh: String::new(),
-        costs: vec![1.5, 2.5, 4.0],
-        kinds: vec![RayKind::Camera, RayKind::Diffuse, RayKind::Random],
-        count: 300_000,
-        rounds: 5,
-    };
-    while let Some(arg) = args.next() {
-        let mut value = || args.next().with_context(|| format!("{arg} needs a value"));
-        match arg.as_str() {
-            "--costs" => options.costs = parse_list(&value()?, "--costs")?,
-            "--kinds" => options.kinds = parse_list(&value()?, "--kinds")?,
-            "--count" => options.count = value()?.parse().context("--count: not a number")?,
-            "--rounds" => options.rounds = value()?.parse().context("--rounds: not a number")?,
-            _ if arg.starts_with("--") => bail!("unknown option {arg}"),
-            _ => options.mesh = arg,
-        }
-    }
-    ensure!(!options.mesh.is_empty(), "usage: cost_report MESH [--costs C,..] [--kinds K,..] [--count N] [--rounds R]");
-    ensure!(!options.costs.is_empty() && options.count > 0 && options.rounds > 0, "nothing to measure");
-    Ok(options)
-}
-
-fn parse_list<T: std::str::FromStr>(list: &str, what: &str) -> Result<Vec<T>>
-where
-    T::Err: std::fmt::Display,
-{
-    list.split(',').map(|s| s.parse().map_err(|e| anyhow::anyhow!("{what}: '{s}': {e}"))).collect()
+fn parse_kind(s: &str) -> Result<RayKind, String> {
+    s.parse()
 }
 
 /// Fastest pass, in nanoseconds per ray, of each way of tracing.
@@ -73,25 +59,32 @@ fn main() {
 }
 
 fn run() -> Result<()> {
-    let options = parse_options()?;
+    let options = Options::parse();
     let mesh = Mesh::load(&options.mesh)?;
-    let trees: Vec<KdTree> = options
-        .costs
-        .iter()
-        .map(|&cost_traversal| {
-            let config = BuildConfig { cost_traversal, ..BuildConfig::default() };
-            config.validate().map_err(anyhow::Error::msg)?;
-            Ok(KdTree::build(&mesh, &config))
-        })
-        .collect::<Result<_>>()?;
-    let default_tree = KdTree::build(&mesh, &BuildConfig::default());
-    println!("{}: {} triangles, C_i = 1", options.mesh, mesh.triangle_count());
+    let configs: Vec<BuildConfig> =
+        options.costs.iter().map(|&cost_traversal| BuildConfig { cost_traversal, ..BuildConfig::default() }).collect();
+    for config in &configs {
+        config.validate().map_err(anyhow::Error::msg)?;
+    }
+    let trees: Vec<KdTree> = configs.iter().map(|config| KdTree::build(&mesh, config)).collect();
+    // The diffuse rays bounce off the default tree's hits; it is built again only when no cost
+    // given is the default.
+    let default_config = BuildConfig::default();
+    let rebuilt;
+    let default_tree = match configs.iter().position(|c| *c == default_config) {
+        Some(i) => &trees[i],
+        None => {
+            rebuilt = KdTree::build(&mesh, &default_config);
+            &rebuilt
+        }
+    };
+    println!("{}: {} triangles, C_i = 1", options.mesh.display(), mesh.triangle_count());
     println!(
         "| rays | C_t | nodes | refs per triangle | node steps per ray | tests per ray | single ray Mrays/s | ratio | batch Mrays/s | ratio |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for &kind in &options.kinds {
-        let rays = generate(kind, &default_tree, &mesh.bounds(), options.count, 1).map_err(anyhow::Error::msg)?;
+        let rays = generate(kind, default_tree, &mesh.bounds(), options.count, 1).map_err(anyhow::Error::msg)?;
         let best = race(&trees, &rays, options.rounds)?;
         for (i, tree) in trees.iter().enumerate() {
             let (steps, tests) = counts(tree, &rays);

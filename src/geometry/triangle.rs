@@ -198,9 +198,8 @@ fn round_up(x: f64) -> f32 {
 }
 
 /// A triangle stored by coordinate, for [`PreparedRay::intersect_lanes`]: the x coordinates of
-/// vertices `a`, `b`, `c`, then their y and their z coordinates. 36 bytes; each coordinate of
-/// the three vertices comes into SIMD lanes 0-2 with one unaligned load (see
-/// [`TriangleLanes::lanes`]).
+/// vertices `a`, `b`, `c`, then their y and their z coordinates. 36 bytes; the lane test
+/// brings each coordinate of the three vertices into SIMD lanes 0-2 with one unaligned load.
 ///
 /// ```
 /// use kdray::geometry::{Triangle, TriangleLanes, Vec3};
@@ -237,7 +236,7 @@ impl TriangleLanes {
     /// follows (another coordinate), which the tests never read. Three loads of four floats
     /// from inside the nine: x and y as they lie, z from one float earlier, rotated.
     #[inline(always)]
-    pub fn lanes(&self) -> [Vec4; 3] {
+    fn lanes(&self) -> [Vec4; 3] {
         let c = &self.coords;
         [Vec4::from_slice(&c[0..4]), Vec4::from_slice(&c[3..7]), Vec4::from_slice(&c[5..9]).yzwx()]
     }
