@@ -347,6 +347,7 @@ fn one_line(message: &str) -> String {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    kdray::kdtree::requested_isa().map_err(anyhow::Error::msg)?;
     let threads = match &cli.command {
         Command::Demo(a) => a.build.threads,
         Command::Info(a) => a.build.threads,

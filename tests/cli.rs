@@ -209,6 +209,41 @@ fn bad_input_gives_one_line_and_exit_2() {
     fails(&["frobnicate"]);
 }
 
+fn kdray_with_isa(isa: &str, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kdray")).env("KDRAY_ISA", isa).args(args).output().expect("kdray runs")
+}
+
+/// `KDRAY_ISA=baseline` keeps the queries on the baseline copy of the loops, which answers
+/// exactly as the copy the processor would pick; the bench says which one ran; a value that
+/// names no instruction set is refused in one line.
+#[test]
+fn the_baseline_instruction_set_gives_the_same_hits_and_bad_names_are_refused() {
+    let dir = temp_dir();
+    let mesh = bunny();
+    for kind in ["camera", "diffuse", "random"] {
+        let rays = dir.path().join(format!("{kind}.rays"));
+        ok(&["rays", &mesh, "--kind", kind, "--count", "4000", "--seed", "9", "-o", s(&rays)]);
+        let chosen = dir.path().join("chosen.hits");
+        let baseline = dir.path().join("baseline.hits");
+        ok(&["trace", &mesh, "--rays", s(&rays), "--out", s(&chosen)]);
+        let out = kdray_with_isa("baseline", &["trace", &mesh, "--rays", s(&rays), "--out", s(&baseline)]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(std::fs::read(&chosen).unwrap() == std::fs::read(&baseline).unwrap(), "{kind}: the copies disagree");
+    }
+    let spot = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/spot.ply");
+    let bench = ["bench", s(&spot), "--kinds", "random", "--count", "200", "--brute-sample", "20", "--json"];
+    let out = kdray_with_isa("baseline", &bench);
+    let row: Value = serde_json::from_str(String::from_utf8(out.stdout).unwrap().lines().next().unwrap()).unwrap();
+    assert_eq!(row["kdray_isa"], "baseline");
+    let chosen: Value = serde_json::from_str(ok(&bench).lines().next().unwrap()).unwrap();
+    assert!(chosen["kdray_isa"] == "baseline" || chosen["kdray_isa"] == "avx512", "{chosen}");
+    let out = kdray_with_isa("sse9", &["info", &mesh]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("KDRAY_ISA") && err.contains("sse9"), "{err}");
+}
+
 /// `kdray bench --repeat R` times every engine R times and still prints one row per engine,
 /// with kdray agreeing with brute force.
 #[test]

@@ -16,6 +16,7 @@
 mod build;
 mod config;
 mod cost;
+mod isa;
 mod node;
 mod packet;
 mod stats;
@@ -24,6 +25,7 @@ mod traverse;
 
 pub use config::{BuildConfig, MAX_LEVELS, Strategy};
 pub use cost::SahCost;
+pub use isa::{Isa, query_isa, requested_isa};
 pub use node::Node;
 pub use packet::{PACKET_SIZE, is_coherent};
 pub use stats::TreeStats;

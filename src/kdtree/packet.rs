@@ -17,7 +17,7 @@
 
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
-use super::{KdTree, MAX_LEVELS, Node};
+use super::{KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{
     Hit, Ray, Triangle, TriangleLanes, axis_permutation, edge_in_f64, intersect_in_f64, undecided_in_f32,
 };
@@ -182,13 +182,31 @@ impl KdTree {
         self.packet::<true>(rays)
     }
 
-    /// One packet traversal when the rays are coherent, four single-ray ones otherwise.
+    /// One packet traversal when the rays are coherent, four single-ray ones otherwise, in the
+    /// copy for the instruction set of [`query_isa`](super::query_isa).
     fn packet<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
+        #[cfg(target_arch = "x86_64")]
+        if isa::use_avx512() {
+            // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
+            return unsafe { self.packet_avx512::<ANY_HIT>(rays) };
+        }
+        self.packet_inline::<ANY_HIT>(rays)
+    }
+
+    isa::avx512_copy! {
+        /// [`KdTree::packet`]'s AVX-512 copy.
+        pub(super) fn packet_avx512<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
+            self.packet_inline::<ANY_HIT>(rays)
+        }
+    }
+
+    #[inline(always)]
+    pub(super) fn packet_inline<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
         let lanes = Lanes::gather(rays);
         if lanes.is_coherent(self.scene_scale) {
             self.traverse_packet::<ANY_HIT>(rays, &lanes)
         } else {
-            rays.each_ref().map(|r| self.trace_single::<ANY_HIT>(r))
+            rays.each_ref().map(|r| self.trace_inline::<ANY_HIT>(r))
         }
     }
 
@@ -225,8 +243,36 @@ impl KdTree {
     }
 
     /// Packets for the coherent groups, alike rays one by one, and the scattered rest
-    /// interleaved, or the way `chooser` picks.
+    /// interleaved, or the way `chooser` picks; in the copy for the instruction set of
+    /// [`query_isa`](super::query_isa).
     fn stream<const ANY_HIT: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
+        #[cfg(target_arch = "x86_64")]
+        if isa::use_avx512() {
+            // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
+            return unsafe { self.stream_avx512::<ANY_HIT>(rays, out, chooser) };
+        }
+        self.stream_inline::<ANY_HIT>(rays, out, chooser)
+    }
+
+    isa::avx512_copy! {
+        /// [`KdTree::stream`]'s AVX-512 copy.
+        pub(super) fn stream_avx512<const ANY_HIT: bool>(
+            &self,
+            rays: &[Ray],
+            out: &mut [Option<Hit>],
+            chooser: Option<&ScatteredChooser>,
+        ) {
+            self.stream_inline::<ANY_HIT>(rays, out, chooser)
+        }
+    }
+
+    #[inline(always)]
+    pub(super) fn stream_inline<const ANY_HIT: bool>(
+        &self,
+        rays: &[Ray],
+        out: &mut [Option<Hit>],
+        chooser: Option<&ScatteredChooser>,
+    ) {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
         let mut others = Vec::with_capacity(rays.len());
         for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
@@ -238,7 +284,7 @@ impl KdTree {
                 Coherence::Packet => answers.copy_from_slice(&self.traverse_packet::<ANY_HIT>(group, &lanes)),
                 Coherence::Similar => {
                     for (a, r) in answers.iter_mut().zip(group) {
-                        *a = self.trace_single::<ANY_HIT>(r);
+                        *a = self.trace_inline::<ANY_HIT>(r);
                     }
                 }
                 Coherence::Scattered => others.extend(first..first + PACKET_SIZE),
@@ -253,6 +299,7 @@ impl KdTree {
 
     /// The packet traversal loop: the single-ray loop of `traverse.rs` with a mask of the rays
     /// that need the current node. With `ANY_HIT` each ray leaves at its first hit.
+    #[inline(always)]
     fn traverse_packet<const ANY_HIT: bool>(
         &self,
         rays: &[Ray; PACKET_SIZE],

@@ -25,6 +25,7 @@ impl KdTree {
     /// Answers `rays[i]` for every `i` in `which` into `out[i]`, up to [`IN_FLIGHT`] rays at a
     /// time, interleaved node by node. With `ANY_HIT` each ray stops at its first hit, as
     /// [`KdTree::first_hit`] does; otherwise the answer is [`KdTree::intersect`]'s.
+    #[inline(always)]
     pub(super) fn trace_interleaved<const ANY_HIT: bool>(
         &self,
         rays: &[Ray],
@@ -148,6 +149,7 @@ impl ScatteredChooser {
 
     /// Traces `rays[i]` for every `i` in `which` the way [`ScatteredChooser::pick`] says, and
     /// times it.
+    #[inline(always)]
     pub(super) fn trace<const ANY_HIT: bool>(
         &self,
         tree: &KdTree,
@@ -174,6 +176,7 @@ impl ScatteredChooser {
 
 impl KdTree {
     /// Answers `rays[i]` for every `i` in `which` into `out[i]`, traced `way`.
+    #[inline(always)]
     pub(super) fn trace_scattered<const ANY_HIT: bool>(
         &self,
         way: Scattered,
@@ -185,7 +188,7 @@ impl KdTree {
             Scattered::Interleaved => self.trace_interleaved::<ANY_HIT>(rays, which.iter().copied(), out),
             Scattered::OneByOne => {
                 for &i in which {
-                    out[i] = self.trace_single::<ANY_HIT>(&rays[i]);
+                    out[i] = self.trace_inline::<ANY_HIT>(&rays[i]);
                 }
             }
         }

@@ -9,7 +9,7 @@
 //! for rays that pass within an ulp of a split. Direction components of ±0 are handled by
 //! looking at the origin's side of the plane.
 
-use super::{KdTree, MAX_LEVELS, Node};
+use super::{KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 use std::mem::MaybeUninit;
 
@@ -91,7 +91,13 @@ impl TraversalRay {
         self.pad + SPLIT_ERROR * t.abs()
     }
 
-    /// The padded parameter range inside `b`, intersected with `[tmin, tmax]`.
+    /// The padded parameter range inside `b`, intersected with `[tmin, tmax]`. Inlined, so
+    /// that each instruction set's copy of the traversal has its own: most of the AVX-512
+    /// copy's gain is here (with this function left out of line, that copy was no faster).
+    /// Branch-free forms of this loop (a select for the entry plane, ordered comparisons
+    /// instead of `max`/`min`) were 1.03x-1.06x slower in the AVX-512 copy and within 3% in
+    /// the baseline one.
+    #[inline(always)]
     pub(super) fn clip(&self, b: &Aabb, tmin: f32, tmax: f32) -> Option<(f32, f32)> {
         if b.is_empty() {
             return None;
@@ -149,9 +155,29 @@ impl KdTree {
         (hit.is_some(), stats)
     }
 
-    /// [`KdTree::first_hit`] with `ANY_HIT`, [`KdTree::intersect`] without.
+    /// [`KdTree::first_hit`] with `ANY_HIT`, [`KdTree::intersect`] without, in the copy for
+    /// the instruction set of [`query_isa`](super::query_isa).
     #[inline(always)]
-    pub(super) fn trace_single<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
+    fn trace_single<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
+        #[cfg(target_arch = "x86_64")]
+        if isa::use_avx512() {
+            // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
+            return unsafe { self.trace_single_avx512::<ANY_HIT>(ray) };
+        }
+        self.trace_inline::<ANY_HIT>(ray)
+    }
+
+    isa::avx512_copy! {
+        /// [`KdTree::trace_single`]'s AVX-512 copy.
+        pub(super) fn trace_single_avx512<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
+            self.trace_inline::<ANY_HIT>(ray)
+        }
+    }
+
+    /// The single-ray traversal compiled into its caller, for the batch loops, which are
+    /// compiled once per instruction set themselves.
+    #[inline(always)]
+    pub(super) fn trace_inline<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
         self.traverse::<ANY_HIT, _>(ray, &mut Silent)
     }
 

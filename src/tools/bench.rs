@@ -110,6 +110,8 @@ pub struct EngineRun {
     pub rays: usize,
     /// Rayon threads.
     pub threads: usize,
+    /// The instruction set kdray's queries ran with ([`query_isa`](crate::kdtree::query_isa)).
+    pub kdray_isa: &'static str,
     /// Build seconds of the engine's acceleration structure (none for brute force).
     pub build_s: Option<f64>,
     /// Seconds for the whole batch, the fastest of `passes` (extrapolated when `sampled`).
@@ -303,6 +305,7 @@ impl RowContext<'_> {
             query,
             rays,
             threads: self.threads,
+            kdray_isa: crate::kdtree::query_isa().name(),
             build_s,
             seconds,
             passes: if sampled.is_some() { 1 } else { self.passes },
@@ -497,8 +500,8 @@ pub fn format_bench_table(rows: &[EngineRun]) -> String {
     let Some(first) = rows.first() else { return out };
     let _ = writeln!(
         out,
-        "{} ({} triangles) — {} rays: {}, threads: {}",
-        first.mesh, first.triangles, first.kind, first.rays, first.threads
+        "{} ({} triangles) — {} rays: {}, threads: {}, kdray queries: {}",
+        first.mesh, first.triangles, first.kind, first.rays, first.threads, first.kdray_isa
     );
     let _ = writeln!(
         out,
@@ -865,6 +868,7 @@ mod tests {
             query,
             rays: 1000,
             threads: 2,
+            kdray_isa: "baseline",
             build_s: Some(0.5),
             seconds: 1000.0 / (mrays * 1e6),
             passes: 1,
@@ -971,7 +975,7 @@ mod tests {
         fill_ratios(&mut rows);
         let table = format_bench_table(&rows);
         let lines: Vec<&str> = table.lines().collect();
-        assert_eq!(lines[0], "bunny.ply (69451 triangles) — camera rays: 1000, threads: 2");
+        assert_eq!(lines[0], "bunny.ply (69451 triangles) — camera rays: 1000, threads: 2, kdray queries: baseline");
         assert!(lines[1].starts_with("engine") && lines[1].contains("kdray/engine"));
         assert!(lines[2].starts_with("kdray ") && lines[2].ends_with("(reference)"), "{}", lines[2]);
         assert!(lines[3].contains("20.000") && lines[3].contains("0.50") && lines[3].ends_with("2 / 1000"));

@@ -1,0 +1,265 @@
+//! The instruction set the query loops run with, chosen once per process at run time.
+//!
+//! Every build targets the baseline x86-64 instruction set (SSE2), so that a binary runs on any
+//! x86-64 processor. The query loops are compiled a second time with AVX-512 (F, VL, BW and DQ,
+//! with AVX2, FMA, BMI1/2 and LZCNT), and a query runs that copy where the processor has those
+//! features. Both copies are the same source: Rust never fuses a multiply and an add or
+//! reorders floating-point operations on its own, so they compute the same IEEE operations in
+//! the same order and give bit-identical answers. The wider set only gives the compiler shorter
+//! code for the same work (comparisons into mask registers, blends, three-operand forms).
+//!
+//! The environment variable `KDRAY_ISA=baseline` keeps a process on the baseline copy, to
+//! compare the two or to rule the wider one out ([`requested_isa`]).
+
+use std::sync::atomic::{AtomicU8, Ordering::Relaxed};
+
+/// The instruction set the query loops run with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// The baseline x86-64 set (SSE2), or whatever the build targets on other architectures.
+    Baseline,
+    /// AVX-512 F, VL, BW and DQ with AVX2, FMA, BMI1/2 and LZCNT.
+    Avx512,
+}
+
+impl Isa {
+    /// The name `KDRAY_ISA` takes and tools print: `baseline` or `avx512`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Baseline => "baseline",
+            Isa::Avx512 => "avx512",
+        }
+    }
+}
+
+/// Defines a function's AVX-512 copy: the function as written, compiled with the features that
+/// [`avx512_supported`] checks (x86-64 only). Calling it is unsafe: the caller must have seen
+/// [`use_avx512`] say true.
+macro_rules! avx512_copy {
+    ($(#[$attr:meta])* $vis:vis fn $($rest:tt)*) => {
+        $(#[$attr])*
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+        $vis fn $($rest)*
+    };
+}
+pub(super) use avx512_copy;
+
+/// True when this processor has every feature of the AVX-512 copies.
+fn avx512_supported() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512vl")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512dq")
+            && std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+            && std::is_x86_feature_detected!("bmi1")
+            && std::is_x86_feature_detected!("bmi2")
+            && std::is_x86_feature_detected!("lzcnt")
+            && std::is_x86_feature_detected!("popcnt")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+const UNKNOWN: u8 = 0;
+const BASELINE: u8 = 1;
+const AVX512: u8 = 2;
+
+/// The choice, made at the first query (one relaxed load per query after that).
+static CHOSEN: AtomicU8 = AtomicU8::new(UNKNOWN);
+
+/// The instruction set this process's queries run with: AVX-512 where the processor has it,
+/// unless `KDRAY_ISA=baseline` is set.
+///
+/// ```
+/// let isa = kdray::kdtree::query_isa();
+/// assert!(matches!(isa.name(), "baseline" | "avx512"));
+/// ```
+#[inline]
+pub fn query_isa() -> Isa {
+    match CHOSEN.load(Relaxed) {
+        BASELINE => Isa::Baseline,
+        AVX512 => Isa::Avx512,
+        _ => choose(),
+    }
+}
+
+#[cold]
+fn choose() -> Isa {
+    let forced_baseline = matches!(requested_isa(), Ok(Some(Isa::Baseline)));
+    let isa = if !forced_baseline && avx512_supported() { Isa::Avx512 } else { Isa::Baseline };
+    CHOSEN.store(if isa == Isa::Avx512 { AVX512 } else { BASELINE }, Relaxed);
+    isa
+}
+
+/// What the environment variable `KDRAY_ISA` asks for: `None` when it is unset or empty, an
+/// error naming the problem when it is neither `baseline` nor `avx512`, or `avx512` on a
+/// processor without those features. The queries cannot fail, so they take a bad value as
+/// unset; the command-line tool calls this first and refuses to run instead.
+///
+/// ```
+/// use kdray::kdtree::{Isa, query_isa, requested_isa};
+/// match requested_isa() {
+///     Ok(Some(Isa::Baseline)) => assert_eq!(query_isa(), Isa::Baseline),
+///     Ok(_) => println!("queries run the {} copy", query_isa().name()),
+///     Err(problem) => eprintln!("{problem}"),
+/// }
+/// ```
+pub fn requested_isa() -> Result<Option<Isa>, String> {
+    let Some(value) = std::env::var_os("KDRAY_ISA") else { return Ok(None) };
+    match value.to_str() {
+        Some("") => Ok(None),
+        Some("baseline") => Ok(Some(Isa::Baseline)),
+        Some("avx512") if avx512_supported() => Ok(Some(Isa::Avx512)),
+        Some("avx512") => Err("KDRAY_ISA=avx512, but this processor lacks some of AVX-512 F/VL/BW/DQ, AVX2, FMA, BMI1/2, LZCNT and POPCNT".into()),
+        _ => Err(format!("KDRAY_ISA must be 'baseline' or 'avx512', not {value:?}")),
+    }
+}
+
+/// True when the queries should run their AVX-512 copies.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(super) fn use_avx512() -> bool {
+    query_isa() == Isa::Avx512
+}
+
+/// True when the AVX-512 copies may be called in this process (the processor has the features),
+/// whatever `KDRAY_ISA` says; for tests that compare the copies.
+#[cfg(all(test, target_arch = "x86_64"))]
+pub(super) fn avx512_callable() -> bool {
+    avx512_supported()
+}
+
+#[cfg(test)]
+mod tests {
+    //! Both copies of every query loop against brute force, whatever copy this process's
+    //! queries use: the oracle tests check the public queries, which run one copy only.
+    #[cfg(target_arch = "x86_64")]
+    use super::avx512_callable;
+    use crate::brute::BruteForce;
+    use crate::geometry::{Hit, Ray, Triangle, Vec3};
+    use crate::kdtree::{BuildConfig, KdTree, PACKET_SIZE};
+    use crate::mesh::Mesh;
+    use proptest::prelude::*;
+
+    /// Grid coordinates (shared planes, origins on split planes) mixed with arbitrary ones.
+    fn coordinate() -> impl Strategy<Value = f32> {
+        prop_oneof![3 => (-4i32..=4).prop_map(|k| k as f32 * 0.5), 2 => -2.0f32..2.0]
+    }
+
+    fn point() -> impl Strategy<Value = Vec3> {
+        (coordinate(), coordinate(), coordinate()).prop_map(|(x, y, z)| Vec3::new(x, y, z))
+    }
+
+    fn triangle() -> impl Strategy<Value = Triangle> {
+        prop_oneof![
+            2 => (point(), point(), point()).prop_map(|(a, b, c)| Triangle::new(a, b, c)),
+            1 => (0usize..3, coordinate(), point(), point(), point()).prop_map(|(axis, v, mut a, mut b, mut c)| {
+                (a[axis], b[axis], c[axis]) = (v, v, v);
+                Triangle::new(a, b, c)
+            }),
+        ]
+    }
+
+    /// Scattered, axis-parallel (with ±0 components), nearly axis-parallel and denormal-small
+    /// directions, at several lengths.
+    fn direction() -> impl Strategy<Value = Vec3> {
+        let shape = prop_oneof![
+            3 => (-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0).prop_map(|(x, y, z)| Vec3::new(x, y, z)),
+            2 => (0usize..3, any::<bool>(), any::<bool>()).prop_map(|(axis, neg, neg_zero)| {
+                let zero = if neg_zero { -0.0 } else { 0.0 };
+                let mut d = Vec3::splat(zero);
+                d[axis] = if neg { -1.0 } else { 1.0 };
+                d
+            }),
+            1 => (0usize..3, -1e-3f32..1e-3, prop_oneof![Just(1e-40f32), Just(-1e-40), Just(1e-30)]).prop_map(
+                |(axis, eps, tiny)| {
+                    let mut d = Vec3::new(eps, tiny, -eps);
+                    d[axis] = 1.0;
+                    d
+                }
+            ),
+        ];
+        (shape, prop_oneof![Just(1.0f32), Just(1e-6), Just(1e6)]).prop_map(|(d, length)| d * length)
+    }
+
+    fn ray() -> impl Strategy<Value = Ray> {
+        let range = prop_oneof![
+            3 => Just((0.0f32, f32::INFINITY)),
+            1 => (-1.0f32..1.0, 0.0f32..6.0).prop_map(|(a, len)| (a, a + len)),
+            1 => Just((f32::NEG_INFINITY, f32::INFINITY)),
+        ];
+        (point(), direction(), range).prop_map(|(origin, direction, (tmin, tmax))| {
+            // Unnormalized directions: the range in units of the direction's length.
+            let scale = direction.length().recip();
+            Ray { origin, direction, tmin: tmin * scale, tmax: tmax * scale }
+        })
+    }
+
+    /// Four rays from one point with nearly equal directions, so that the packet path runs.
+    fn packet() -> impl Strategy<Value = [Ray; PACKET_SIZE]> {
+        (point(), direction(), prop::array::uniform3((-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0))).prop_map(
+            |(origin, d, nudges)| {
+                let mut rays = [Ray::new(origin, d); PACKET_SIZE];
+                for (r, (x, y, z)) in rays[1..].iter_mut().zip(nudges) {
+                    r.direction += Vec3::new(x, y, z) * 0.01 * d.length();
+                }
+                rays
+            },
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+        #[test]
+        fn every_copy_of_the_query_loops_answers_like_brute_force(
+            triangles in prop::collection::vec(triangle(), 1..40),
+            rays in prop::collection::vec(ray(), 1..40),
+            packets in prop::collection::vec(packet(), 1..4),
+        ) {
+            let mesh = Mesh::from_triangles(&triangles).unwrap();
+            let tree = KdTree::build(&mesh, &BuildConfig::default());
+            let oracle = BruteForce::new(&mesh);
+            let expected: Vec<Option<Hit>> = rays.iter().map(|r| oracle.intersect(r)).collect();
+            let mut hits = vec![None; rays.len()];
+            tree.stream_inline::<false>(&rays, &mut hits, None);
+            prop_assert_eq!(&hits, &expected, "baseline batch");
+            let mut first = vec![None; rays.len()];
+            tree.stream_inline::<true>(&rays, &mut first, None);
+            for (i, ray) in rays.iter().enumerate() {
+                prop_assert_eq!(tree.trace_inline::<false>(ray), expected[i], "baseline single ray {:?}", ray);
+                prop_assert_eq!(first[i], tree.trace_inline::<true>(ray), "baseline batch any-hit {:?}", ray);
+                prop_assert_eq!(first[i].is_some(), expected[i].is_some(), "baseline any-hit {:?}", ray);
+            }
+            for group in &packets {
+                let packed = tree.packet_inline::<false>(group);
+                for (hit, ray) in packed.iter().zip(group) {
+                    prop_assert_eq!(*hit, oracle.intersect(ray), "baseline packet {:?}", group);
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            if avx512_callable() {
+                // SAFETY: the processor has the AVX-512 copies' features.
+                unsafe {
+                    let mut wide = vec![None; rays.len()];
+                    tree.stream_avx512::<false>(&rays, &mut wide, None);
+                    prop_assert_eq!(&wide, &expected, "AVX-512 batch");
+                    tree.stream_avx512::<true>(&rays, &mut wide, None);
+                    prop_assert_eq!(&wide, &first, "AVX-512 batch any-hit");
+                    for (i, ray) in rays.iter().enumerate() {
+                        prop_assert_eq!(tree.trace_single_avx512::<false>(ray), expected[i], "AVX-512 single ray {:?}", ray);
+                        prop_assert_eq!(tree.trace_single_avx512::<true>(ray), first[i], "AVX-512 any-hit {:?}", ray);
+                    }
+                    for group in &packets {
+                        prop_assert_eq!(tree.packet_avx512::<false>(group), tree.packet_inline::<false>(group));
+                        prop_assert_eq!(tree.packet_avx512::<true>(group), tree.packet_inline::<true>(group));
+                    }
+                }
+            }
+        }
+    }
+}
