@@ -200,6 +200,7 @@ impl KdTree {
         }
     }
 
+    /// [`KdTree::packet`]'s body, compiled into each instruction set's copy.
     #[inline(always)]
     pub(super) fn packet_inline<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
         let lanes = Lanes::gather(rays);
@@ -266,6 +267,8 @@ impl KdTree {
         }
     }
 
+    /// [`KdTree::stream`]'s body, compiled into each instruction set's copy (so are the loops it
+    /// calls, which are inlined for that reason).
     #[inline(always)]
     pub(super) fn stream_inline<const ANY_HIT: bool>(
         &self,
