@@ -70,11 +70,11 @@ impl BruteForce {
         let mut best_t = ray.tmax;
         self.for_each_candidate(ray, &prepared, |k| {
             let i = self.usable[k];
-            if let Some(h) = prepared.intersect(&self.triangles[i as usize], ray.tmin, best_t) {
-                if Hit::beats(h.t, i, &best) {
-                    best_t = h.t;
-                    best = Some(Hit { triangle: i, t: h.t, u: h.u, v: h.v });
-                }
+            if let Some(h) = prepared.intersect(&self.triangles[i as usize], ray.tmin, best_t)
+                && Hit::beats(h.t, i, &best)
+            {
+                best_t = h.t;
+                best = Some(Hit { triangle: i, t: h.t, u: h.u, v: h.v });
             }
             false
         });

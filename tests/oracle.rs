@@ -144,10 +144,10 @@ fn naive_closest(mesh: &Mesh, ray: &Ray) -> Option<Hit> {
     let prepared = PreparedRay::new(ray);
     let mut best: Option<Hit> = None;
     for (i, t) in mesh.triangles().enumerate().filter(|(_, t)| !t.is_degenerate()) {
-        if let Some(h) = prepared.intersect(&t, ray.tmin, best.map_or(ray.tmax, |b| b.t)) {
-            if Hit::beats(h.t, i as u32, &best) {
-                best = Some(Hit { triangle: i as u32, t: h.t, u: h.u, v: h.v });
-            }
+        if let Some(h) = prepared.intersect(&t, ray.tmin, best.map_or(ray.tmax, |b| b.t))
+            && Hit::beats(h.t, i as u32, &best)
+        {
+            best = Some(Hit { triangle: i as u32, t: h.t, u: h.u, v: h.v });
         }
     }
     best

@@ -71,7 +71,7 @@ fn position(vertex: &[u8]) -> Vec3 {
 
 /// Triangles of a non-indexed file: vertices (0, 1, 2), (3, 4, 5), ...
 fn soup(vertex_count: u32) -> Result<Vec<[u32; 3]>, String> {
-    if vertex_count % 3 != 0 {
+    if !vertex_count.is_multiple_of(3) {
         return Err(format!("a non-indexed mesh needs a multiple of 3 vertices, but it has {vertex_count}"));
     }
     Ok((0..vertex_count / 3).map(|t| [3 * t, 3 * t + 1, 3 * t + 2]).collect())
@@ -79,7 +79,7 @@ fn soup(vertex_count: u32) -> Result<Vec<[u32; 3]>, String> {
 
 /// Triangles from `i32` index triples, each checked against the vertex count.
 fn indexed(data: &[u8], vertex_count: u32) -> Result<Vec<[u32; 3]>, String> {
-    if data.len() % 12 != 0 {
+    if !data.len().is_multiple_of(12) {
         return Err(format!("the index count {} is not a multiple of 3", data.len() / 4));
     }
     let index = |k: usize, b: &[u8]| {

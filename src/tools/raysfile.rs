@@ -25,7 +25,7 @@ pub const MISS: u32 = u32::MAX;
 /// assert_eq!(decode_rays(&encode_rays(&rays)).unwrap(), rays);
 /// ```
 pub fn decode_rays(bytes: &[u8]) -> Result<Vec<Ray>> {
-    if bytes.len() % RAY_BYTES != 0 {
+    if !bytes.len().is_multiple_of(RAY_BYTES) {
         bail!("size {} bytes is not a multiple of {RAY_BYTES} (one ray is 8 little-endian f32)", bytes.len());
     }
     Ok(bytes
@@ -72,7 +72,7 @@ pub fn encode_hits(hits: &[Option<Hit>]) -> Vec<u8> {
 
 /// Decodes hit records into `(triangle, t)` pairs, `None` for a miss.
 pub fn decode_hits(bytes: &[u8]) -> Result<Vec<Option<(u32, f32)>>> {
-    if bytes.len() % HIT_BYTES != 0 {
+    if !bytes.len().is_multiple_of(HIT_BYTES) {
         bail!("size {} bytes is not a multiple of {HIT_BYTES}", bytes.len());
     }
     Ok(bytes

@@ -47,10 +47,10 @@ pub fn check_structure(tree: &KdTree, mesh: &Mesh, config: &BuildConfig) -> Resu
         let r = n.right_child() as usize;
         empty_right[r] = nodes[r].is_leaf() && nodes[r].count() == 0;
     }
-    if let Some(first) = empty_right.iter().position(|&e| e) {
-        if let Some(j) = empty_right[first..].iter().position(|&e| !e) {
-            return Err(format!("node {} comes after the empty right leaf {first}", first + j));
-        }
+    if let Some(first) = empty_right.iter().position(|&e| e)
+        && let Some(j) = empty_right[first..].iter().position(|&e| !e)
+    {
+        return Err(format!("node {} comes after the empty right leaf {first}", first + j));
     }
     tree.walk_cells(|i, node, depth, _cell| {
         if result.is_err() {
