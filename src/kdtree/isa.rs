@@ -2,8 +2,8 @@
 //!
 //! Every build targets the baseline x86-64 instruction set (SSE2), so that a binary runs on any
 //! x86-64 processor. The query loops are compiled a second time with AVX-512 (F, VL, BW and DQ,
-//! with AVX2, FMA, BMI1/2 and LZCNT), and a query runs that copy where the processor has those
-//! features. Both copies are the same source: Rust never fuses a multiply and an add or
+//! with AVX2, FMA, BMI1/2, LZCNT and POPCNT), and a query runs that copy where the processor has
+//! those features. Both copies are the same source: Rust never fuses a multiply and an add or
 //! reorders floating-point operations on its own, so they compute the same IEEE operations in
 //! the same order and give bit-identical answers. The wider set only gives the compiler shorter
 //! code for the same work (comparisons into mask registers, blends, three-operand forms).
@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicU8, Ordering::Relaxed};
 pub enum Isa {
     /// The baseline x86-64 set (SSE2), or whatever the build targets on other architectures.
     Baseline,
-    /// AVX-512 F, VL, BW and DQ with AVX2, FMA, BMI1/2 and LZCNT.
+    /// AVX-512 F, VL, BW and DQ with AVX2, FMA, BMI1/2, LZCNT and POPCNT.
     Avx512,
 }
 
@@ -33,7 +33,8 @@ impl Isa {
 }
 
 /// Defines a function's AVX-512 copy: the function as written, compiled with the features that
-/// [`avx512_supported`] checks (x86-64 only). Calling it is unsafe: the caller must have seen
+/// [`avx512_supported`] checks (x86-64 only; the two lists must stay the same, and an attribute
+/// cannot take the list from a constant). Calling it is unsafe: the caller must have seen
 /// [`use_avx512`] say true.
 macro_rules! avx512_copy {
     ($(#[$attr:meta])* $vis:vis fn $($rest:tt)*) => {
@@ -126,19 +127,12 @@ pub(super) fn use_avx512() -> bool {
     query_isa() == Isa::Avx512
 }
 
-/// True when the AVX-512 copies may be called in this process (the processor has the features),
-/// whatever `KDRAY_ISA` says; for tests that compare the copies.
-#[cfg(all(test, target_arch = "x86_64"))]
-pub(super) fn avx512_callable() -> bool {
-    avx512_supported()
-}
-
 #[cfg(test)]
 mod tests {
     //! Both copies of every query loop against brute force, whatever copy this process's
     //! queries use: the oracle tests check the public queries, which run one copy only.
     #[cfg(target_arch = "x86_64")]
-    use super::avx512_callable;
+    use super::avx512_supported;
     use crate::brute::BruteForce;
     use crate::geometry::{Hit, Ray, Triangle, Vec3};
     use crate::kdtree::{BuildConfig, KdTree, PACKET_SIZE};
@@ -242,7 +236,8 @@ mod tests {
                 }
             }
             #[cfg(target_arch = "x86_64")]
-            if avx512_callable() {
+            // Whatever `KDRAY_ISA` says: the processor decides whether the copy can run.
+            if avx512_supported() {
                 // SAFETY: the processor has the AVX-512 copies' features.
                 unsafe {
                     let mut wide = vec![None; rays.len()];
