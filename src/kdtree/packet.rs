@@ -22,6 +22,7 @@ use crate::geometry::{
     Hit, Ray, Triangle, TriangleLanes, axis_permutation, edge_in_f64, intersect_in_f64, undecided_in_f32,
 };
 use glam::{BVec4A, Vec4};
+use std::mem::MaybeUninit;
 
 /// Rays per packet: the lanes of one SSE register.
 pub const PACKET_SIZE: usize = 4;
@@ -42,8 +43,6 @@ struct PacketEntry {
     tmin: Vec4,
     tmax: Vec4,
 }
-
-const NO_ENTRY: PacketEntry = PacketEntry { node: 0, rays: BVec4A::FALSE, tmin: Vec4::ZERO, tmax: Vec4::ZERO };
 
 /// The per-lane constants of a coherent packet.
 struct PacketRays {
@@ -315,7 +314,9 @@ impl KdTree {
         let mut best_t = lanes.tmax;
         // Rays that found their hit (any-hit only): they need no further node.
         let mut done = BVec4A::FALSE;
-        let mut stack = [NO_ENTRY; MAX_LEVELS as usize];
+        // Left uninitialized, like the single-ray stack: zeroing it was 7% of a packet query
+        // (the bunny's camera rays).
+        let mut stack = [MaybeUninit::<PacketEntry>::uninit(); MAX_LEVELS as usize];
         let mut stack_len = 0usize;
         let mut node_index = 0u32;
         let tail = self.empty_tail;
@@ -340,7 +341,12 @@ impl KdTree {
                 let go_second = need_second.any() && second < tail;
                 if go_first {
                     if go_second {
-                        stack[stack_len] = PacketEntry { node: second, rays: need_second, tmin: second_t0, tmax: t1 };
+                        stack[stack_len] = MaybeUninit::new(PacketEntry {
+                            node: second,
+                            rays: need_second,
+                            tmin: second_t0,
+                            tmax: t1,
+                        });
                         stack_len += 1;
                     }
                     (node_index, active, t1) = (first, need_first, first_t1);
@@ -382,7 +388,8 @@ impl KdTree {
                     return best;
                 }
                 stack_len -= 1;
-                let e = stack[stack_len];
+                // SAFETY: entries below `stack_len` were written by the push above.
+                let e = unsafe { stack[stack_len].assume_init() };
                 let still = e.rays & !done & e.tmin.cmple(best_t);
                 if still.any() {
                     (node_index, active, t0, t1) = (e.node, still, e.tmin, e.tmax);
