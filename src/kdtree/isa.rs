@@ -5,8 +5,10 @@
 //! with AVX2, FMA, BMI1/2, LZCNT and POPCNT), and a query runs that copy where the processor has
 //! those features. Both copies are the same source: Rust never fuses a multiply and an add or
 //! reorders floating-point operations on its own, so they compute the same IEEE operations in
-//! the same order and give bit-identical answers. The wider set only gives the compiler shorter
-//! code for the same work (comparisons into mask registers, blends, three-operand forms).
+//! the same order and give bit-identical answers. The wider set gives the compiler shorter
+//! code for the same work (comparisons into mask registers, blends, three-operand forms), and
+//! the batch loop's copy also traces coherent groups of sixteen rays as one packet in AVX-512
+//! registers (`lanes.rs`), each lane with the operations of the four-lane packet.
 //!
 //! The environment variable `KDRAY_ISA=baseline` keeps a process on the baseline copy, to
 //! compare the two or to rule the wider one out ([`requested_isa`]).
@@ -206,6 +208,24 @@ mod tests {
         )
     }
 
+    /// Sixteen rays from one point with nearly equal directions (the AVX-512 batch's wide
+    /// packets), some with their own ranges; with ±0 or tiny components the group falls back
+    /// to groups of four.
+    fn wide_group() -> impl Strategy<Value = Vec<Ray>> {
+        let nudge =
+            (-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0, prop_oneof![3 => Just(None), 1 => (0.0f32..3.0).prop_map(Some)]);
+        (point(), direction(), prop::collection::vec(nudge, 15)).prop_map(|(origin, d, nudges)| {
+            let mut rays = vec![Ray::new(origin, d); 16];
+            for (r, (x, y, z, tmax)) in rays[1..].iter_mut().zip(nudges) {
+                r.direction += Vec3::new(x, y, z) * 0.003 * d.length();
+                if let Some(tmax) = tmax {
+                    r.tmax = tmax / r.direction.length();
+                }
+            }
+            rays
+        })
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
 
@@ -214,16 +234,17 @@ mod tests {
             triangles in prop::collection::vec(triangle(), 1..40),
             rays in prop::collection::vec(ray(), 1..40),
             packets in prop::collection::vec(packet(), 1..4),
+            wide_groups in prop::collection::vec(wide_group(), 1..3),
         ) {
             let mesh = Mesh::from_triangles(&triangles).unwrap();
             let tree = KdTree::build(&mesh, &BuildConfig::default());
             let oracle = BruteForce::new(&mesh);
             let expected: Vec<Option<Hit>> = rays.iter().map(|r| oracle.intersect(r)).collect();
             let mut hits = vec![None; rays.len()];
-            tree.stream_inline::<false>(&rays, &mut hits, None);
+            tree.stream_inline::<false>(&rays, &mut hits, None, false);
             prop_assert_eq!(&hits, &expected, "baseline batch");
             let mut first = vec![None; rays.len()];
-            tree.stream_inline::<true>(&rays, &mut first, None);
+            tree.stream_inline::<true>(&rays, &mut first, None, false);
             for (i, ray) in rays.iter().enumerate() {
                 prop_assert_eq!(tree.trace_inline::<false>(ray), expected[i], "baseline single ray {:?}", ray);
                 prop_assert_eq!(first[i], tree.trace_inline::<true>(ray), "baseline batch any-hit {:?}", ray);
@@ -252,6 +273,15 @@ mod tests {
                     for group in &packets {
                         prop_assert_eq!(tree.packet_avx512::<false>(group), tree.packet_inline::<false>(group));
                         prop_assert_eq!(tree.packet_avx512::<true>(group), tree.packet_inline::<true>(group));
+                    }
+                    let grouped: Vec<Ray> = wide_groups.concat();
+                    let mut wide = vec![None; grouped.len()];
+                    tree.stream_avx512::<false>(&grouped, &mut wide, None);
+                    let mut first = vec![None; grouped.len()];
+                    tree.stream_avx512::<true>(&grouped, &mut first, None);
+                    for (i, ray) in grouped.iter().enumerate() {
+                        prop_assert_eq!(wide[i], oracle.intersect(ray), "AVX-512 wide packet {:?}", ray);
+                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray), "AVX-512 wide any-hit {:?}", ray);
                     }
                 }
             }

@@ -17,6 +17,7 @@ mod build;
 mod config;
 mod cost;
 mod isa;
+mod lanes;
 mod node;
 mod packet;
 mod stats;

@@ -1,9 +1,12 @@
-//! Packet traversal for coherent rays: four rays walk the tree together (Wald, Slusallek,
+//! Packet traversal for coherent rays: several rays walk the tree together (Wald, Slusallek,
 //! Benthin and Wagner, "Interactive Rendering with Coherent Ray Tracing", 2001). Each node and
-//! each triangle is loaded once for all four rays, and the split distances and the watertight
-//! triangle test run in the four SIMD lanes of a [`Vec4`].
+//! each triangle is loaded once for all of them, and the split distances and the watertight
+//! triangle test run in SIMD lanes (`lanes.rs`): four rays in a [`Vec4`] for
+//! [`KdTree::intersect_packet`] and the baseline batch loop, sixteen in an AVX-512 register
+//! in the batch loop's AVX-512 copy, which tries each group of sixteen consecutive rays as one
+//! packet before it looks at its groups of four.
 //!
-//! Four rays travel together only when they are *coherent* (see [`is_coherent`]): the same
+//! Rays travel together only when they are *coherent* (see [`is_coherent`]): the same
 //! direction signs on every axis, so that they agree on which child is near; the same dominant
 //! axis, so that the triangle test uses one axis permutation; and nearly the same origin and
 //! direction, so that they visit nearly the same nodes. `intersect_packet` answers other groups
@@ -15,17 +18,24 @@
 //! ([`KdTree::intersect`]) in the same order, with the same error padding, so a packet returns
 //! bit-identical hits; the tests check that on every ray they run.
 
+use super::lanes::{LaneMask, Lanes};
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{
     Hit, Ray, Triangle, TriangleLanes, axis_permutation, edge_in_f64, intersect_in_f64, undecided_in_f32,
 };
-use glam::{BVec4A, Vec4};
+use glam::Vec4;
 use std::mem::MaybeUninit;
 
-/// Rays per packet: the lanes of one SSE register.
+/// Rays per packet of [`KdTree::intersect_packet`]: the lanes of one SSE register.
 pub const PACKET_SIZE: usize = 4;
+
+/// Rays per packet in the batch loops' AVX-512 copy: the lanes of one AVX-512 register. Sixteen
+/// neighbouring camera rays share most of their nodes: on the bunny's camera rays a packet
+/// visits 1.7 nodes per ray at this width against 3.6 at four.
+#[cfg(target_arch = "x86_64")]
+const WIDE_PACKET_SIZE: usize = 16;
 
 /// Smallest cosine between two directions of a coherent packet (about 2.6 degrees apart).
 const COHERENT_COSINE: f32 = 0.999;
@@ -37,30 +47,31 @@ const SIMILAR_ORIGIN_SPREAD: f32 = 0.02;
 
 /// One pending far child: which rays still need it, and each ray's interval inside it.
 #[derive(Clone, Copy)]
-struct PacketEntry {
+struct PacketEntry<L, M> {
     node: u32,
-    rays: BVec4A,
-    tmin: Vec4,
-    tmax: Vec4,
+    rays: M,
+    tmin: L,
+    tmax: L,
 }
 
 /// The per-lane constants of a coherent packet.
-struct PacketRays {
+struct PacketRays<const N: usize, L> {
     /// Origins, one vector per axis.
-    origin: [Vec4; 3],
-    /// Directions, one vector per axis (for the f64 triangle test).
-    direction: [Vec4; 3],
+    origin: [L; 3],
     /// Reciprocal directions, one vector per axis.
-    inv_dir: [Vec4; 3],
+    inv_dir: [L; 3],
     /// Error bound of each ray's computed distances (see the single-ray traversal).
-    pad: Vec4,
+    pad: L,
     /// Shared axis permutation of the watertight test.
     permutation: [usize; 3],
     /// Shear constants of the watertight test, per lane.
-    shear: [Vec4; 3],
-    tmin: Vec4,
+    shear: [L; 3],
+    tmin: L,
     /// Whether the direction is negative on each axis (the same for every lane).
     dir_negative: [bool; 3],
+    /// Each lane's origin, direction and `tmin` as plain numbers, for the rare lanes that the
+    /// out-of-line f64 test decides.
+    scalar: [(glam::Vec3, glam::Vec3, f32); N],
 }
 
 /// True when four rays can share one packet traversal: all valid, no zero (or subnormal)
@@ -68,22 +79,22 @@ struct PacketRays {
 /// close to each other (`scene_scale` sets the scale of the origin test). Only speed depends on
 /// this choice: [`KdTree::intersect_packet`] is exact for every group of rays.
 pub fn is_coherent(rays: &[Ray; PACKET_SIZE], scene_scale: f32) -> bool {
-    Lanes::gather(rays).is_coherent(scene_scale)
+    RayLanes::<PACKET_SIZE, Vec4>::gather(rays).is_coherent(scene_scale)
 }
 
-/// Four rays in structure-of-arrays form: one vector per coordinate.
-struct Lanes {
-    origin: [Vec4; 3],
-    direction: [Vec4; 3],
-    tmin: Vec4,
-    tmax: Vec4,
+/// `N` rays in structure-of-arrays form: one vector per coordinate.
+struct RayLanes<const N: usize, L> {
+    origin: [L; 3],
+    direction: [L; 3],
+    tmin: L,
+    tmax: L,
 }
 
-impl Lanes {
+impl<const N: usize, L: Lanes<N>> RayLanes<N, L> {
     #[inline(always)]
-    fn gather(rays: &[Ray; PACKET_SIZE]) -> Lanes {
-        let lanes = |f: &dyn Fn(&Ray) -> f32| Vec4::new(f(&rays[0]), f(&rays[1]), f(&rays[2]), f(&rays[3]));
-        Lanes {
+    fn gather(rays: &[Ray; N]) -> RayLanes<N, L> {
+        let lanes = |f: &dyn Fn(&Ray) -> f32| L::from_array(std::array::from_fn(|i| f(&rays[i])));
+        RayLanes {
             origin: [lanes(&|r| r.origin.x), lanes(&|r| r.origin.y), lanes(&|r| r.origin.z)],
             direction: [lanes(&|r| r.direction.x), lanes(&|r| r.direction.y), lanes(&|r| r.direction.z)],
             tmin: lanes(&|r| r.tmin),
@@ -97,31 +108,34 @@ impl Lanes {
         self.coherence(scene_scale) == Coherence::Packet
     }
 
-    /// How alike the four rays are (see [`Coherence`]).
+    /// How alike the rays are (see [`Coherence`]).
     #[inline(always)]
     fn coherence(&self, scene_scale: f32) -> Coherence {
         let [dx, dy, dz] = self.direction;
-        // Cheapest test first: on incoherent rays the sign test alone fails seven times in eight.
-        let same_sign = |d: Vec4| matches!(d.cmplt(Vec4::ZERO).bitmask(), 0 | 0b1111);
+        let zero = L::splat(0.0);
+        // Cheapest test first: on incoherent rays the sign test alone fails nearly always.
+        let same_sign = |d: L| {
+            let negative = d.cmplt(zero);
+            !negative.any() || negative.all()
+        };
         if !(same_sign(dx) && same_sign(dy) && same_sign(dz)) {
             return Coherence::Scattered;
         }
-        let splat0 = |v: Vec4| Vec4::splat(v.x);
-        let scale = Vec4::splat(scene_scale) + self.origin[0].abs().max(self.origin[1].abs()).max(self.origin[2].abs());
-        let origin_gap = self.origin.iter().fold(Vec4::ZERO, |m, &o| m.max((o - splat0(o)).abs()));
-        let near_origin = |spread: f32| origin_gap.cmple(splat0(scale) * Vec4::splat(spread));
-        let dot = dx * splat0(dx) + dy * splat0(dy) + dz * splat0(dz);
+        let scale = L::splat(scene_scale) + self.origin[0].abs().max(self.origin[1].abs()).max(self.origin[2].abs());
+        let origin_gap = self.origin.iter().fold(zero, |m, &o| m.max((o - o.splat_first()).abs()));
+        let near_origin = |spread: f32| origin_gap.cmple(scale.splat_first() * L::splat(spread));
+        let dot = dx * dx.splat_first() + dy * dy.splat_first() + dz * dz.splat_first();
         let len2 = dx * dx + dy * dy + dz * dz;
         let cos2 = dot * dot;
-        let aligned = |cos: f32| dot.cmpgt(Vec4::ZERO) & cos2.cmpge(Vec4::splat(cos * cos) * len2 * splat0(len2));
+        let aligned = |cos: f32| dot.cmpgt(zero) & cos2.cmpge(L::splat(cos * cos) * len2 * len2.splat_first());
         if !(near_origin(SIMILAR_ORIGIN_SPREAD) & aligned(SIMILAR_COSINE)).all() {
             return Coherence::Scattered;
         }
-        let finite = |v: Vec4| v.abs().cmplt(Vec4::INFINITY);
-        let valid = self.origin.iter().chain(&self.direction).fold(BVec4A::TRUE, |m, &v| m & finite(v))
+        let finite = |v: L| v.abs().cmplt(L::splat(f32::INFINITY));
+        let valid = self.origin.iter().chain(&self.direction).fold(L::Mask::ALL, |m, &v| m & finite(v))
             & self.tmin.cmple(self.tmax);
         // No zero or subnormal component, so that every reciprocal is finite.
-        let normal = |d: Vec4| d.abs().cmpge(Vec4::splat(f32::MIN_POSITIVE));
+        let normal = |d: L| d.abs().cmpge(L::splat(f32::MIN_POSITIVE));
         let (mx, my, mz) = (dx.abs(), dy.abs(), dz.abs());
         // The dominant axis as `PreparedRay` picks it, lane by lane.
         let x_major = mx.cmpge(my) & mx.cmpge(mz);
@@ -138,7 +152,25 @@ impl Lanes {
     }
 }
 
-/// How a batch query traces a group of four consecutive rays.
+/// A scalar look at two rays of a group (the first and the last) before the group is gathered
+/// into lanes: false when they fail the coherence test's conditions between them (direction
+/// signs, angle, origin distance), so that the group cannot be coherent. On scattered rays
+/// this saves the wide gather nearly always.
+#[inline(always)]
+#[cfg(target_arch = "x86_64")]
+fn may_cohere(a: &Ray, b: &Ray, scene_scale: f32) -> bool {
+    let (da, db) = (a.direction, b.direction);
+    if da.cmplt(glam::Vec3::ZERO) != db.cmplt(glam::Vec3::ZERO) {
+        return false;
+    }
+    let dot = da.dot(db);
+    let scale = scene_scale + a.origin.abs().max_element();
+    dot > 0.0
+        && dot * dot >= COHERENT_COSINE * COHERENT_COSINE * da.length_squared() * db.length_squared()
+        && (a.origin - b.origin).abs().max_element() <= scale * COHERENT_ORIGIN_SPREAD
+}
+
+/// How a batch query traces a group of consecutive rays.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Coherence {
     /// Coherent: one packet traversal.
@@ -202,17 +234,17 @@ impl KdTree {
     /// [`KdTree::packet`]'s body, compiled into each instruction set's copy.
     #[inline(always)]
     pub(super) fn packet_inline<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
-        let lanes = Lanes::gather(rays);
+        let lanes = RayLanes::<PACKET_SIZE, Vec4>::gather(rays);
         if lanes.is_coherent(self.scene_scale) {
-            self.traverse_packet::<ANY_HIT>(rays, &lanes)
+            self.traverse_packet::<ANY_HIT, PACKET_SIZE, Vec4>(rays, &lanes)
         } else {
             rays.each_ref().map(|r| self.trace_inline::<ANY_HIT>(r))
         }
     }
 
     /// Closest hits of a slice of rays, as [`KdTree::intersect`] gives them, written to `out`:
-    /// each coherent group of four consecutive rays is traced as a packet, and all the other
-    /// rays are traced interleaved, several at a time, to hide memory latency.
+    /// each coherent group of consecutive rays is traced as a packet, and all the other rays
+    /// are traced interleaved, several at a time, to hide memory latency.
     pub fn intersect_stream(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
         self.stream::<false>(rays, out, None);
     }
@@ -251,75 +283,118 @@ impl KdTree {
             // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
             return unsafe { self.stream_avx512::<ANY_HIT>(rays, out, chooser) };
         }
-        self.stream_inline::<ANY_HIT>(rays, out, chooser)
+        self.stream_inline::<ANY_HIT>(rays, out, chooser, false)
     }
 
     isa::avx512_copy! {
-        /// [`KdTree::stream`]'s AVX-512 copy.
+        /// [`KdTree::stream`]'s AVX-512 copy, which also traces coherent groups of sixteen rays
+        /// as one packet in AVX-512 registers.
         pub(super) fn stream_avx512<const ANY_HIT: bool>(
             &self,
             rays: &[Ray],
             out: &mut [Option<Hit>],
             chooser: Option<&ScatteredChooser>,
         ) {
-            self.stream_inline::<ANY_HIT>(rays, out, chooser)
+            self.stream_inline::<ANY_HIT>(rays, out, chooser, true)
         }
     }
 
     /// [`KdTree::stream`]'s body, compiled into each instruction set's copy (so are the loops it
-    /// calls, which are inlined for that reason).
+    /// calls, which are inlined for that reason). With `wide` (only in the AVX-512 copy), each
+    /// coherent group of [`WIDE_PACKET_SIZE`] rays is one packet, and the other groups go on
+    /// to the four-ray classification.
     #[inline(always)]
     pub(super) fn stream_inline<const ANY_HIT: bool>(
         &self,
         rays: &[Ray],
         out: &mut [Option<Hit>],
         chooser: Option<&ScatteredChooser>,
+        wide: bool,
     ) {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
         let mut others = Vec::with_capacity(rays.len());
-        for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
-            let group: &[Ray; PACKET_SIZE] = group.try_into().expect("chunks of PACKET_SIZE");
-            let lanes = Lanes::gather(group);
-            let first = g * PACKET_SIZE;
-            let answers = &mut out[first..first + PACKET_SIZE];
-            match lanes.coherence(self.scene_scale) {
-                Coherence::Packet => answers.copy_from_slice(&self.traverse_packet::<ANY_HIT>(group, &lanes)),
-                Coherence::Similar => {
-                    for (a, r) in answers.iter_mut().zip(group) {
-                        *a = self.trace_inline::<ANY_HIT>(r);
-                    }
+        let mut narrow_from = 0;
+        #[cfg(target_arch = "x86_64")]
+        if wide {
+            use super::lanes::F32x16;
+            for (g, group) in rays.chunks_exact(WIDE_PACKET_SIZE).enumerate() {
+                let group: &[Ray; WIDE_PACKET_SIZE] = group.try_into().expect("chunks of WIDE_PACKET_SIZE");
+                let first = g * WIDE_PACKET_SIZE;
+                let coherent = may_cohere(&group[0], &group[WIDE_PACKET_SIZE - 1], self.scene_scale)
+                    .then(|| RayLanes::<WIDE_PACKET_SIZE, F32x16>::gather(group))
+                    .filter(|lanes| lanes.is_coherent(self.scene_scale));
+                if let Some(lanes) = coherent {
+                    let answers = self.traverse_packet::<ANY_HIT, WIDE_PACKET_SIZE, F32x16>(group, &lanes);
+                    out[first..first + WIDE_PACKET_SIZE].copy_from_slice(&answers);
+                } else {
+                    let range = first..first + WIDE_PACKET_SIZE;
+                    self.stream_quads::<ANY_HIT>(&rays[range.clone()], first, &mut out[range], &mut others);
                 }
-                Coherence::Scattered => others.extend(first..first + PACKET_SIZE),
             }
+            narrow_from = rays.len() - rays.len() % WIDE_PACKET_SIZE;
         }
-        others.extend(rays.len() - rays.len() % PACKET_SIZE..rays.len());
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = wide;
+        self.stream_quads::<ANY_HIT>(&rays[narrow_from..], narrow_from, &mut out[narrow_from..], &mut others);
         match chooser {
             Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out),
             None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out),
         }
     }
 
+    /// The groups of four of `rays` (which start at index `first` of the batch): packets for
+    /// the coherent ones, one by one for alike ones; the indices of the others, and of the
+    /// rays after the last whole group, go to `others`.
+    #[inline(always)]
+    fn stream_quads<const ANY_HIT: bool>(
+        &self,
+        rays: &[Ray],
+        first: usize,
+        out: &mut [Option<Hit>],
+        others: &mut Vec<usize>,
+    ) {
+        for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
+            let group: &[Ray; PACKET_SIZE] = group.try_into().expect("chunks of PACKET_SIZE");
+            let lanes = RayLanes::<PACKET_SIZE, Vec4>::gather(group);
+            let start = g * PACKET_SIZE;
+            let answers = &mut out[start..start + PACKET_SIZE];
+            match lanes.coherence(self.scene_scale) {
+                Coherence::Packet => {
+                    answers.copy_from_slice(&self.traverse_packet::<ANY_HIT, PACKET_SIZE, Vec4>(group, &lanes))
+                }
+                Coherence::Similar => {
+                    for (a, r) in answers.iter_mut().zip(group) {
+                        *a = self.trace_inline::<ANY_HIT>(r);
+                    }
+                }
+                Coherence::Scattered => others.extend(first + start..first + start + PACKET_SIZE),
+            }
+        }
+        others.extend(first + rays.len() - rays.len() % PACKET_SIZE..first + rays.len());
+    }
+
     /// The packet traversal loop: the single-ray loop of `traverse.rs` with a mask of the rays
     /// that need the current node. With `ANY_HIT` each ray leaves at its first hit.
     #[inline(always)]
-    fn traverse_packet<const ANY_HIT: bool>(
+    fn traverse_packet<const ANY_HIT: bool, const N: usize, L: Lanes<N>>(
         &self,
-        rays: &[Ray; PACKET_SIZE],
-        lanes: &Lanes,
-    ) -> [Option<Hit>; PACKET_SIZE] {
-        let mut best: [Option<Hit>; PACKET_SIZE] = [None; PACKET_SIZE];
+        rays: &[Ray; N],
+        lanes: &RayLanes<N, L>,
+    ) -> [Option<Hit>; N] {
+        let mut best: [Option<Hit>; N] = [None; N];
         let Some((p, mut active, mut t0, mut t1)) = self.prepare_packet(rays, lanes) else {
             return best;
         };
         let mut best_t = lanes.tmax;
         // Rays that found their hit (any-hit only): they need no further node.
-        let mut done = BVec4A::FALSE;
+        let mut done = L::Mask::NONE;
         // Left uninitialized, like the single-ray stack: zeroing it was 7% of a packet query
         // (the bunny's camera rays).
-        let mut stack = [MaybeUninit::<PacketEntry>::uninit(); MAX_LEVELS as usize];
+        let mut stack = [MaybeUninit::<PacketEntry<L, L::Mask>>::uninit(); MAX_LEVELS as usize];
         let mut stack_len = 0usize;
         let mut node_index = 0u32;
         let tail = self.empty_tail;
+        let infinity = L::splat(f32::INFINITY);
         loop {
             let node: Node = self.nodes[node_index as usize];
             if !node.is_leaf() {
@@ -327,16 +402,16 @@ impl KdTree {
                 let left = node_index + 1;
                 let right = node.right_child();
                 let (first, second) = if p.dir_negative[axis] { (right, left) } else { (left, right) };
-                let t_split = (Vec4::splat(node.split()) - p.origin[axis]) * p.inv_dir[axis];
-                let pad = p.pad + Vec4::splat(SPLIT_ERROR) * t_split.abs();
+                let t_split = (L::splat(node.split()) - p.origin[axis]) * p.inv_dir[axis];
+                let pad = p.pad + L::splat(SPLIT_ERROR) * t_split.abs();
                 // A distance that overflowed sends its ray to both children with its interval.
-                let finite = t_split.abs().cmplt(Vec4::INFINITY);
+                let finite = t_split.abs().cmplt(infinity);
                 let first_only = finite & (t_split - pad).cmpgt(t1);
                 let second_only = finite & !first_only & (t_split + pad).cmplt(t0);
                 let need_first = active & !second_only;
                 let need_second = active & !first_only;
-                let first_t1 = Vec4::select(finite, t1.min(t_split + pad), t1);
-                let second_t0 = Vec4::select(finite, t0.max(t_split - pad), t0);
+                let first_t1 = L::select(finite, t1.min(t_split + pad), t1);
+                let second_t0 = L::select(finite, t0.max(t_split - pad), t0);
                 let go_first = need_first.any() && first < tail;
                 let go_second = need_second.any() && second < tail;
                 if go_first {
@@ -359,16 +434,14 @@ impl KdTree {
             } else {
                 let range = node.triangle_range();
                 for (&tri, lanes) in self.indices[range.clone()].iter().zip(&self.leaf_triangles[range]) {
-                    let hits = intersect4(&p, lanes, active, best_t);
-                    for lane in set_lanes(hits.valid) {
+                    let hits = intersect_lanes(&p, lanes, active, best_t);
+                    for lane in hits.valid.set_lanes() {
                         let t = hits.t.to_array()[lane];
                         if ANY_HIT || Hit::beats(t, tri, &best[lane]) {
                             let inv = 1.0 / hits.det.to_array()[lane];
                             let (u, v) = (hits.v.to_array()[lane] * inv, hits.w.to_array()[lane] * inv);
                             best[lane] = Some(Hit { triangle: tri, t, u, v });
-                            let mut ts = best_t.to_array();
-                            ts[lane] = t;
-                            best_t = Vec4::from_array(ts);
+                            best_t = best_t.with_lane(lane, t);
                         }
                     }
                     if ANY_HIT {
@@ -403,22 +476,28 @@ impl KdTree {
     /// `None` when no ray enters the box. Lane for lane the same operations as
     /// `TraversalRay::new`, `TraversalRay::clip` and `PreparedRay::new`.
     #[inline(always)]
-    fn prepare_packet(&self, rays: &[Ray; PACKET_SIZE], lanes: &Lanes) -> Option<(PacketRays, BVec4A, Vec4, Vec4)> {
+    #[allow(clippy::type_complexity)]
+    fn prepare_packet<const N: usize, L: Lanes<N>>(
+        &self,
+        rays: &[Ray; N],
+        lanes: &RayLanes<N, L>,
+    ) -> Option<(PacketRays<N, L>, L::Mask, L, L)> {
         if self.root_box.is_empty() {
             return None;
         }
         let d = lanes.direction;
-        let max_abs = |v: [Vec4; 3]| v[0].abs().max(v[1].abs()).max(v[2].abs());
-        let inv_dir = d.map(|c| Vec4::ONE / c);
-        let scale = max_abs(lanes.origin) + Vec4::splat(self.scene_scale);
-        let pad = Vec4::splat(TRIANGLE_ERROR) * scale / max_abs(d);
-        let pad_at = |t: Vec4| pad + Vec4::splat(SPLIT_ERROR) * t.abs();
+        let infinity = L::splat(f32::INFINITY);
+        let max_abs = |v: [L; 3]| v[0].abs().max(v[1].abs()).max(v[2].abs());
+        let inv_dir = d.map(|c| L::splat(1.0) / c);
+        let scale = max_abs(lanes.origin) + L::splat(self.scene_scale);
+        let pad = L::splat(TRIANGLE_ERROR) * scale / max_abs(d);
+        let pad_at = |t: L| pad + L::splat(SPLIT_ERROR) * t.abs();
         let (mut t0, mut t1) = (lanes.tmin, lanes.tmax);
-        let mut overflow = BVec4A::FALSE;
+        let mut overflow = L::Mask::NONE;
         for (a, (&origin, &inv)) in lanes.origin.iter().zip(&inv_dir).enumerate() {
-            let near = (Vec4::splat(self.root_box.min[a]) - origin) * inv;
-            let far = (Vec4::splat(self.root_box.max[a]) - origin) * inv;
-            overflow |= !(near.abs().cmplt(Vec4::INFINITY) & far.abs().cmplt(Vec4::INFINITY));
+            let near = (L::splat(self.root_box.min[a]) - origin) * inv;
+            let far = (L::splat(self.root_box.max[a]) - origin) * inv;
+            overflow |= !(near.abs().cmplt(infinity) & far.abs().cmplt(infinity));
             let (near, far) = (near.min(far), near.max(far));
             t0 = t0.max(near - pad_at(near));
             t1 = t1.min(far + pad_at(far));
@@ -427,14 +506,14 @@ impl KdTree {
             // A distance overflowed, where the vector min and max would differ from the scalar
             // ones on NaN: clip those rays the scalar way.
             let (mut a0, mut a1) = (t0.to_array(), t1.to_array());
-            for l in set_lanes(overflow) {
+            for l in overflow.set_lanes() {
                 let clipped =
                     TraversalRay::new(&rays[l], self.scene_scale).clip(&self.root_box, rays[l].tmin, rays[l].tmax);
                 (a0[l], a1[l]) = clipped.unwrap_or((f32::INFINITY, f32::NEG_INFINITY));
             }
-            (t0, t1) = (Vec4::from_array(a0), Vec4::from_array(a1));
+            (t0, t1) = (L::from_array(a0), L::from_array(a1));
         }
-        let active = t0.cmple(t1) & t0.cmplt(Vec4::INFINITY) & t1.cmpgt(Vec4::NEG_INFINITY);
+        let active = t0.cmple(t1) & t0.cmplt(infinity) & t1.cmpgt(L::splat(f32::NEG_INFINITY));
         if !active.any() {
             return None;
         }
@@ -444,36 +523,43 @@ impl KdTree {
         let [kx, ky, kz] = axis_permutation(first);
         let p = PacketRays {
             origin: lanes.origin,
-            direction: d,
             inv_dir,
             pad,
             permutation: [kx, ky, kz],
-            shear: [d[kx] / d[kz], d[ky] / d[kz], Vec4::ONE / d[kz]],
+            shear: [d[kx] / d[kz], d[ky] / d[kz], L::splat(1.0) / d[kz]],
             tmin: lanes.tmin,
             dir_negative: [first.x < 0.0, first.y < 0.0, first.z < 0.0],
+            scalar: rays.each_ref().map(|r| (r.origin, r.direction, r.tmin)),
         };
         Some((p, active, t0, t1))
     }
 }
 
 /// The lane results of one triangle test: `valid` marks the lanes that hit within range.
-struct LaneHits {
-    valid: BVec4A,
-    t: Vec4,
-    det: Vec4,
-    v: Vec4,
-    w: Vec4,
+struct LaneHits<L, M> {
+    valid: M,
+    t: L,
+    det: L,
+    v: L,
+    w: L,
 }
 
-/// The watertight test of [`PreparedRay::intersect`] for the four rays of a packet, in the same
-/// operations and order, so each lane's result is bit-identical to the single-ray test. Only
-/// lanes in `active` can hit; `tmax` is each lane's closest hit so far.
+/// The watertight test of [`PreparedRay::intersect`](crate::geometry::PreparedRay::intersect)
+/// for the rays of a packet, in the same operations and order, so each lane's result is
+/// bit-identical to the single-ray test. Only lanes in `active` can hit; `tmax` is each lane's
+/// closest hit so far.
 #[inline(always)]
-fn intersect4(p: &PacketRays, tri: &TriangleLanes, active: BVec4A, tmax: Vec4) -> LaneHits {
+fn intersect_lanes<const N: usize, L: Lanes<N>>(
+    p: &PacketRays<N, L>,
+    tri: &TriangleLanes,
+    active: L::Mask,
+    tmax: L,
+) -> LaneHits<L, L::Mask> {
     let [kx, ky, kz] = p.permutation;
     let [sx, sy, sz] = p.shear;
+    let zero = L::splat(0.0);
     // Vertex `vertex`'s coordinate `k` relative to each ray's origin.
-    let rel = |vertex: usize, k: usize| Vec4::splat(tri.coordinate(k)[vertex]) - p.origin[k];
+    let rel = |vertex: usize, k: usize| L::splat(tri.coordinate(k)[vertex]) - p.origin[k];
     let (a_z, b_z, c_z) = (rel(0, kz), rel(1, kz), rel(2, kz));
     let ax = rel(0, kx) - sx * a_z;
     let ay = rel(0, ky) - sy * a_z;
@@ -484,71 +570,85 @@ fn intersect4(p: &PacketRays, tri: &TriangleLanes, active: BVec4A, tmax: Vec4) -
     let mut u = cx * by - cy * bx;
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;
-    let zero = active & (u.cmpeq(Vec4::ZERO) | v.cmpeq(Vec4::ZERO) | w.cmpeq(Vec4::ZERO));
-    if zero.any() {
+    let on_edge = active & (u.cmpeq(zero) | v.cmpeq(zero) | w.cmpeq(zero));
+    if on_edge.any() {
         // Exactly on an edge in f32: recompute those lanes in f64, as the single-ray test does.
         let (mut ua, mut va, mut wa) = (u.to_array(), v.to_array(), w.to_array());
         let (axa, aya, bxa, bya, cxa, cya) =
             (ax.to_array(), ay.to_array(), bx.to_array(), by.to_array(), cx.to_array(), cy.to_array());
-        for l in set_lanes(zero) {
+        for l in on_edge.set_lanes() {
             ua[l] = edge_in_f64(cxa[l], bya[l], cya[l], bxa[l]);
             va[l] = edge_in_f64(axa[l], cya[l], aya[l], cxa[l]);
             wa[l] = edge_in_f64(bxa[l], aya[l], bya[l], axa[l]);
         }
-        (u, v, w) = (Vec4::from_array(ua), Vec4::from_array(va), Vec4::from_array(wa));
+        (u, v, w) = (L::from_array(ua), L::from_array(va), L::from_array(wa));
     }
-    let negative = u.cmplt(Vec4::ZERO) | v.cmplt(Vec4::ZERO) | w.cmplt(Vec4::ZERO);
-    let positive = u.cmpgt(Vec4::ZERO) | v.cmpgt(Vec4::ZERO) | w.cmpgt(Vec4::ZERO);
+    let negative = u.cmplt(zero) | v.cmplt(zero) | w.cmplt(zero);
+    let positive = u.cmpgt(zero) | v.cmpgt(zero) | w.cmpgt(zero);
     let det = u + v + w;
     let t = (u * (sz * a_z) + v * (sz * b_z) + w * (sz * c_z)) / det;
     let inside = active & !(negative & positive);
-    let valid = inside & det.cmpne(Vec4::ZERO) & t.cmpge(p.tmin) & t.cmple(tmax) & t.abs().cmplt(Vec4::INFINITY);
+    let valid = inside & det.cmpne(zero) & t.cmpge(p.tmin) & t.cmple(tmax) & t.abs().cmplt(L::splat(f32::INFINITY));
     let mut hits = LaneHits { valid, t, det, v, w };
     if inside.any() {
-        redo_undecided_lanes(p, &tri.triangle(), inside, [ax, ay, bx, by, cx, cy], tmax, &mut hits);
+        let sheared = [ax, ay, bx, by, cx, cy].map(|c| c.to_array());
+        let mut answers = LaneAnswers {
+            valid: hits.valid.bits(),
+            t: hits.t.to_array(),
+            det: hits.det.to_array(),
+            v: hits.v.to_array(),
+            w: hits.w.to_array(),
+        };
+        redo_undecided_lanes(p, &tri.triangle(), inside.bits(), &sheared, &tmax.to_array(), &mut answers);
+        hits = LaneHits {
+            valid: L::Mask::from_bits(answers.valid),
+            t: L::from_array(answers.t),
+            det: L::from_array(answers.det),
+            v: L::from_array(answers.v),
+            w: L::from_array(answers.w),
+        };
     }
     hits
+}
+
+/// [`LaneHits`] as plain numbers, for the out-of-line part of the test.
+struct LaneAnswers<const N: usize> {
+    valid: u32,
+    t: [f32; N],
+    det: [f32; N],
+    v: [f32; N],
+    w: [f32; N],
 }
 
 /// Lanes that passed the sign test with a determinant within its rounding error are decided
 /// again in f64: each inside lane asks the single-ray test's own `undecided_in_f32` with its
 /// lane's values (the same f32 numbers, so the same lanes) and gets the same f64 answer. Out of
-/// line: the packet loop runs it only when a lane is inside.
+/// line: the packet loop runs it only when a lane is inside. It reads plain numbers only (the
+/// lane types' operations are compiled into the callers' instruction-set copies, not here).
 #[inline(never)]
-fn redo_undecided_lanes(
-    p: &PacketRays,
+fn redo_undecided_lanes<const N: usize, L>(
+    p: &PacketRays<N, L>,
     tri: &Triangle,
-    inside: BVec4A,
-    sheared: [Vec4; 6],
-    tmax: Vec4,
-    hits: &mut LaneHits,
+    inside: u32,
+    sheared: &[[f32; N]; 6],
+    tmax: &[f32; N],
+    answers: &mut LaneAnswers<N>,
 ) {
-    let (mut t, mut det, mut v, mut w) = (hits.t.to_array(), hits.det.to_array(), hits.v.to_array(), hits.w.to_array());
-    let mut valid = hits.valid.bitmask();
-    let lane = |x: &[Vec4; 3], l: usize| glam::Vec3::new(x[0].to_array()[l], x[1].to_array()[l], x[2].to_array()[l]);
-    for l in set_lanes(inside) {
-        let origin = lane(&p.origin, l);
+    let mut bits = inside;
+    while bits != 0 {
+        let l = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        let (origin, direction, tmin) = p.scalar[l];
         let rel = [tri.a - origin, tri.b - origin, tri.c - origin];
-        if !undecided_in_f32(det[l], rel, sheared.map(|c| c.to_array()[l])) {
+        if !undecided_in_f32(answers.det[l], rel, sheared.map(|c| c[l])) {
             continue;
         }
-        let (tmin, tmax) = (p.tmin.to_array()[l], tmax.to_array()[l]);
-        let hit = intersect_in_f64(origin, lane(&p.direction, l), p.permutation, tri, tmin, tmax);
-        valid &= !(1 << l);
+        let hit = intersect_in_f64(origin, direction, p.permutation, tri, tmin, tmax[l]);
+        answers.valid &= !(1 << l);
         if let Some(h) = hit {
             // det = 1 makes the caller's barycentrics `v / det`, `w / det` these exactly.
-            (t[l], det[l], v[l], w[l]) = (h.t, 1.0, h.u, h.v);
-            valid |= 1 << l;
+            (answers.t[l], answers.det[l], answers.v[l], answers.w[l]) = (h.t, 1.0, h.u, h.v);
+            answers.valid |= 1 << l;
         }
     }
-    (hits.t, hits.det, hits.v, hits.w) =
-        (Vec4::from_array(t), Vec4::from_array(det), Vec4::from_array(v), Vec4::from_array(w));
-    hits.valid = BVec4A::from_array(std::array::from_fn(|l| valid & (1 << l) != 0));
-}
-
-/// The indices of the set lanes of `mask`, lowest first.
-#[inline(always)]
-fn set_lanes(mask: BVec4A) -> impl Iterator<Item = usize> {
-    let bits = mask.bitmask();
-    (0..PACKET_SIZE).filter(move |l| bits & (1 << l) != 0)
 }

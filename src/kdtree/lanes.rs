@@ -1,0 +1,379 @@
+//! The SIMD lanes a packet runs in: four in glam's [`Vec4`] (SSE on x86-64, which every
+//! processor of the architecture has), and sixteen in an AVX-512 register for the batch loops'
+//! AVX-512 copy (see `isa.rs`), where one node step then serves sixteen coherent rays.
+//!
+//! Both types give every lane the IEEE operation the single-ray path performs on its own
+//! numbers (no fused multiply-add, the same minimum and maximum on NaN), so that a packet of
+//! either width answers bit for bit like single rays.
+
+use glam::{BVec4A, Vec4};
+use std::ops::{Add, BitAnd, BitAndAssign, BitOr, BitOrAssign, Div, Mul, Not, Sub};
+
+/// `N` floats operated on lane by lane.
+pub(super) trait Lanes<const N: usize>:
+    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self>
+{
+    /// One flag per lane, as comparisons give them.
+    type Mask: LaneMask;
+
+    fn splat(x: f32) -> Self;
+    fn from_array(values: [f32; N]) -> Self;
+    fn to_array(self) -> [f32; N];
+    fn abs(self) -> Self;
+    /// Lane by lane `if self < other { self } else { other }`, as SSE's `minps` (so `other`
+    /// when either is NaN).
+    fn min(self, other: Self) -> Self;
+    /// Lane by lane `if self > other { self } else { other }`, as SSE's `maxps`.
+    fn max(self, other: Self) -> Self;
+    /// `if mask { a } else { b }` lane by lane.
+    fn select(mask: Self::Mask, a: Self, b: Self) -> Self;
+    fn cmplt(self, other: Self) -> Self::Mask;
+    fn cmple(self, other: Self) -> Self::Mask;
+    fn cmpgt(self, other: Self) -> Self::Mask;
+    fn cmpge(self, other: Self) -> Self::Mask;
+    fn cmpeq(self, other: Self) -> Self::Mask;
+    /// Not equal, true when either lane is NaN.
+    fn cmpne(self, other: Self) -> Self::Mask;
+
+    /// Every lane holds lane 0's value.
+    #[inline(always)]
+    fn splat_first(self) -> Self {
+        Self::splat(self.to_array()[0])
+    }
+
+    /// `self` with lane `lane` set to `x`.
+    #[inline(always)]
+    fn with_lane(self, lane: usize, x: f32) -> Self {
+        let mut values = self.to_array();
+        values[lane] = x;
+        Self::from_array(values)
+    }
+}
+
+/// Flags per lane, with bit `i` of [`LaneMask::bits`] standing for lane `i`.
+pub(super) trait LaneMask:
+    Copy + BitAnd<Output = Self> + BitOr<Output = Self> + Not<Output = Self> + BitAndAssign + BitOrAssign
+{
+    const NONE: Self;
+    const ALL: Self;
+    fn bits(self) -> u32;
+    fn from_bits(bits: u32) -> Self;
+
+    #[inline(always)]
+    fn any(self) -> bool {
+        self.bits() != 0
+    }
+
+    #[inline(always)]
+    fn all(self) -> bool {
+        self.bits() == Self::ALL.bits()
+    }
+
+    /// The indices of the set lanes, lowest first.
+    #[inline(always)]
+    fn set_lanes(self) -> impl Iterator<Item = usize> {
+        let mut bits = self.bits();
+        std::iter::from_fn(move || {
+            (bits != 0).then(|| {
+                let lane = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                lane
+            })
+        })
+    }
+}
+
+impl Lanes<4> for Vec4 {
+    type Mask = BVec4A;
+
+    #[inline(always)]
+    fn splat(x: f32) -> Vec4 {
+        Vec4::splat(x)
+    }
+    #[inline(always)]
+    fn from_array(values: [f32; 4]) -> Vec4 {
+        Vec4::from_array(values)
+    }
+    #[inline(always)]
+    fn to_array(self) -> [f32; 4] {
+        Vec4::to_array(&self)
+    }
+    #[inline(always)]
+    fn abs(self) -> Vec4 {
+        Vec4::abs(self)
+    }
+    #[inline(always)]
+    fn min(self, other: Vec4) -> Vec4 {
+        Vec4::min(self, other)
+    }
+    #[inline(always)]
+    fn max(self, other: Vec4) -> Vec4 {
+        Vec4::max(self, other)
+    }
+    #[inline(always)]
+    fn select(mask: BVec4A, a: Vec4, b: Vec4) -> Vec4 {
+        Vec4::select(mask, a, b)
+    }
+    #[inline(always)]
+    fn cmplt(self, other: Vec4) -> BVec4A {
+        Vec4::cmplt(self, other)
+    }
+    #[inline(always)]
+    fn cmple(self, other: Vec4) -> BVec4A {
+        Vec4::cmple(self, other)
+    }
+    #[inline(always)]
+    fn cmpgt(self, other: Vec4) -> BVec4A {
+        Vec4::cmpgt(self, other)
+    }
+    #[inline(always)]
+    fn cmpge(self, other: Vec4) -> BVec4A {
+        Vec4::cmpge(self, other)
+    }
+    #[inline(always)]
+    fn cmpeq(self, other: Vec4) -> BVec4A {
+        Vec4::cmpeq(self, other)
+    }
+    #[inline(always)]
+    fn cmpne(self, other: Vec4) -> BVec4A {
+        Vec4::cmpne(self, other)
+    }
+}
+
+impl LaneMask for BVec4A {
+    const NONE: BVec4A = BVec4A::FALSE;
+    const ALL: BVec4A = BVec4A::TRUE;
+
+    #[inline(always)]
+    fn bits(self) -> u32 {
+        self.bitmask()
+    }
+    #[inline(always)]
+    fn from_bits(bits: u32) -> BVec4A {
+        BVec4A::new(bits & 1 != 0, bits & 2 != 0, bits & 4 != 0, bits & 8 != 0)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+pub(super) use avx512::F32x16;
+#[cfg(all(test, target_arch = "x86_64"))]
+use avx512::Mask16;
+
+/// Sixteen lanes of AVX-512. Only the AVX-512 copy of the batch loops uses these types, and
+/// that copy runs only on processors with the features (`isa::use_avx512`); each method is
+/// inlined into it, where the intrinsics compile to single instructions.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{LaneMask, Lanes};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, BitAnd, BitAndAssign, BitOr, BitOrAssign, Div, Mul, Not, Sub};
+
+    /// Sixteen floats in a ZMM register.
+    #[derive(Clone, Copy)]
+    pub(in crate::kdtree) struct F32x16(__m512);
+
+    /// Sixteen lane flags in a mask register.
+    #[derive(Clone, Copy)]
+    pub(in crate::kdtree) struct Mask16(__mmask16);
+
+    // SAFETY (every `unsafe` block below): these intrinsics need AVX-512F, which the processor
+    // has whenever these types are used (see the module documentation); they only read and
+    // write their arguments.
+
+    macro_rules! binary_op {
+        ($trait:ident, $method:ident, $intrinsic:ident) => {
+            impl $trait for F32x16 {
+                type Output = F32x16;
+                #[inline(always)]
+                fn $method(self, other: F32x16) -> F32x16 {
+                    F32x16(unsafe { $intrinsic(self.0, other.0) })
+                }
+            }
+        };
+    }
+    binary_op!(Add, add, _mm512_add_ps);
+    binary_op!(Sub, sub, _mm512_sub_ps);
+    binary_op!(Mul, mul, _mm512_mul_ps);
+    binary_op!(Div, div, _mm512_div_ps);
+
+    impl Lanes<16> for F32x16 {
+        type Mask = Mask16;
+
+        #[inline(always)]
+        fn splat(x: f32) -> F32x16 {
+            F32x16(unsafe { _mm512_set1_ps(x) })
+        }
+        #[inline(always)]
+        fn from_array(values: [f32; 16]) -> F32x16 {
+            F32x16(unsafe { _mm512_loadu_ps(values.as_ptr()) })
+        }
+        #[inline(always)]
+        fn to_array(self) -> [f32; 16] {
+            let mut values = [0.0; 16];
+            unsafe { _mm512_storeu_ps(values.as_mut_ptr(), self.0) };
+            values
+        }
+        #[inline(always)]
+        fn abs(self) -> F32x16 {
+            F32x16(unsafe { _mm512_abs_ps(self.0) })
+        }
+        #[inline(always)]
+        fn min(self, other: F32x16) -> F32x16 {
+            // VMINPS returns its second operand when either is NaN, as MINPS does.
+            F32x16(unsafe { _mm512_min_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn max(self, other: F32x16) -> F32x16 {
+            F32x16(unsafe { _mm512_max_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn select(mask: Mask16, a: F32x16, b: F32x16) -> F32x16 {
+            F32x16(unsafe { _mm512_mask_blend_ps(mask.0, b.0, a.0) })
+        }
+        #[inline(always)]
+        fn cmplt(self, other: F32x16) -> Mask16 {
+            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmple(self, other: F32x16) -> Mask16 {
+            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_LE_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpgt(self, other: F32x16) -> Mask16 {
+            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_GT_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpge(self, other: F32x16) -> Mask16 {
+            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpeq(self, other: F32x16) -> Mask16 {
+            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpne(self, other: F32x16) -> Mask16 {
+            // Unordered, like SSE's CMPNEQPS: true when either lane is NaN.
+            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(self.0, other.0) })
+        }
+    }
+
+    impl BitAnd for Mask16 {
+        type Output = Mask16;
+        #[inline(always)]
+        fn bitand(self, other: Mask16) -> Mask16 {
+            Mask16(self.0 & other.0)
+        }
+    }
+    impl BitOr for Mask16 {
+        type Output = Mask16;
+        #[inline(always)]
+        fn bitor(self, other: Mask16) -> Mask16 {
+            Mask16(self.0 | other.0)
+        }
+    }
+    impl Not for Mask16 {
+        type Output = Mask16;
+        #[inline(always)]
+        fn not(self) -> Mask16 {
+            Mask16(!self.0)
+        }
+    }
+    impl BitAndAssign for Mask16 {
+        #[inline(always)]
+        fn bitand_assign(&mut self, other: Mask16) {
+            self.0 &= other.0;
+        }
+    }
+    impl BitOrAssign for Mask16 {
+        #[inline(always)]
+        fn bitor_assign(&mut self, other: Mask16) {
+            self.0 |= other.0;
+        }
+    }
+
+    impl LaneMask for Mask16 {
+        const NONE: Mask16 = Mask16(0);
+        const ALL: Mask16 = Mask16(u16::MAX);
+
+        #[inline(always)]
+        fn bits(self) -> u32 {
+            self.0 as u32
+        }
+        #[inline(always)]
+        fn from_bits(bits: u32) -> Mask16 {
+            Mask16(bits as u16)
+        }
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Ordinary values and the ones where instruction sets could part: zeros of both signs,
+    /// subnormals, infinities, NaN.
+    fn value() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            3 => -10.0f32..10.0,
+            1 => prop::sample::select(vec![0.0, -0.0, 1e-45, -1e-40, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1.0, -1.0]),
+        ]
+    }
+
+    /// Every operation of [`F32x16`] against [`Vec4`]'s on the same numbers, bit for bit, four
+    /// lanes at a time.
+    #[target_feature(enable = "avx512f")]
+    fn compare(a: [f32; 16], b: [f32; 16], select: u32) -> Result<(), TestCaseError> {
+        let (wa, wb) = (F32x16::from_array(a), F32x16::from_array(b));
+        let mask = Mask16::from_bits(select);
+        let wide: [(&str, [f32; 16]); 8] = [
+            ("add", (wa + wb).to_array()),
+            ("sub", (wa - wb).to_array()),
+            ("mul", (wa * wb).to_array()),
+            ("div", (wa / wb).to_array()),
+            ("abs", wa.abs().to_array()),
+            ("min", wa.min(wb).to_array()),
+            ("max", wa.max(wb).to_array()),
+            ("select", F32x16::select(mask, wa, wb).to_array()),
+        ];
+        let flags = [wa.cmplt(wb), wa.cmple(wb), wa.cmpgt(wb), wa.cmpge(wb), wa.cmpeq(wb), wa.cmpne(wb)];
+        for quarter in 0..4 {
+            let lanes = quarter * 4..quarter * 4 + 4;
+            let (na, nb) = (Vec4::from_slice(&a[lanes.clone()]), Vec4::from_slice(&b[lanes.clone()]));
+            let narrow_mask = BVec4A::from_bits(select >> lanes.start);
+            let narrow: [[f32; 4]; 8] = [
+                (na + nb).to_array(),
+                (na - nb).to_array(),
+                (na * nb).to_array(),
+                (na / nb).to_array(),
+                Lanes::abs(na).to_array(),
+                Lanes::min(na, nb).to_array(),
+                Lanes::max(na, nb).to_array(),
+                Vec4::select(narrow_mask, na, nb).to_array(),
+            ];
+            for ((name, w), n) in wide.iter().zip(&narrow) {
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                prop_assert_eq!(bits(&w[lanes.clone()]), bits(n), "{} of {:?} and {:?}", name, na, nb);
+            }
+            let narrow_flags = [na.cmplt(nb), na.cmple(nb), na.cmpgt(nb), na.cmpge(nb), na.cmpeq(nb), na.cmpne(nb)];
+            for (i, (w, n)) in flags.iter().zip(&narrow_flags).enumerate() {
+                prop_assert_eq!((w.bits() >> lanes.start) & 0xf, n.bits(), "comparison {} of {:?} and {:?}", i, na, nb);
+            }
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #[test]
+        fn sixteen_lanes_compute_what_four_lanes_do(
+            a in prop::array::uniform16(value()),
+            b in prop::array::uniform16(value()),
+            select in any::<u16>(),
+        ) {
+            if is_x86_feature_detected!("avx512f") {
+                // SAFETY: the processor has AVX-512F.
+                unsafe { compare(a, b, select as u32)? };
+            }
+        }
+    }
+}
