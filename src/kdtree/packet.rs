@@ -433,7 +433,8 @@ impl KdTree {
                 }
             } else {
                 let range = node.triangle_range();
-                for (&tri, lanes) in self.indices[range.clone()].iter().zip(&self.leaf_triangles[range]) {
+                for leaf_triangle in &self.leaf_triangles[range] {
+                    let (tri, lanes) = (leaf_triangle.index, &leaf_triangle.lanes);
                     let hits = intersect_lanes(&p, lanes, active, best_t);
                     for lane in hits.valid.set_lanes() {
                         let t = hits.t.to_array()[lane];

@@ -1,7 +1,7 @@
 //! Tree statistics: shape, memory and the SAH cost of the whole tree.
 
 use super::{KdTree, Node, SahCost};
-use crate::geometry::{Aabb, TriangleLanes};
+use crate::geometry::Aabb;
 use serde::Serialize;
 
 /// Figures describing a built tree (what `kdray info` prints).
@@ -55,7 +55,7 @@ impl KdTree {
             memory_bytes: self.nodes.len() * std::mem::size_of::<Node>()
                 + self.bounds.len() * std::mem::size_of::<Aabb>()
                 + self.indices.len() * std::mem::size_of::<u32>()
-                + self.leaf_triangles.len() * std::mem::size_of::<TriangleLanes>(),
+                + self.leaf_triangles.len() * std::mem::size_of::<super::LeafTriangle>(),
             build_s: self.build_seconds,
         };
         let mut depth_sum = 0u64;

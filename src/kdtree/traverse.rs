@@ -289,10 +289,9 @@ impl Walk {
             }
             rec.visit(self.node);
             rec.tests(leaf.len() as u32);
-            let first = node.first() as usize;
-            for (k, triangle) in leaf.iter().enumerate() {
-                if let Some(h) = self.prepared.intersect_lanes(triangle, self.tmin, self.best_t) {
-                    let tri = tree.indices[first + k];
+            for triangle in leaf {
+                if let Some(h) = self.prepared.intersect_lanes(&triangle.lanes, self.tmin, self.best_t) {
+                    let tri = triangle.index;
                     if ANY_HIT {
                         self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
                         return false;
