@@ -10,8 +10,10 @@ pub use aabb::{Aabb, PlaneAreas};
 pub use glam::Vec3;
 pub use ray::{Hit, Ray};
 pub(crate) use triangle::axis_permutation;
+#[cfg(test)]
+pub(crate) use triangle::undecided_in_f32;
+pub(crate) use triangle::{DET_ERROR, edge_in_f64, intersect_in_f64};
 pub use triangle::{PreparedRay, Triangle, TriangleHit, TriangleLanes};
-pub(crate) use triangle::{edge_in_f64, intersect_in_f64, undecided_in_f32};
 
 /// One of the three coordinate axes.
 pub type Axis = usize;

@@ -464,14 +464,15 @@ pub(crate) fn edge_in_f64(p: f32, q: f32, r: f32, s: f32) -> f32 {
 /// (`S` the largest vertex coordinate relative to the origin, `P` the largest sheared 2-D
 /// coordinate): each sheared coordinate is off by at most ~5 `EPSILON * S`, each edge function
 /// by ~28 `EPSILON * S * P`, their sum by ~110. Rounded up for margin.
-const DET_ERROR: f32 = 128.0 * f32::EPSILON;
+pub(crate) const DET_ERROR: f32 = 128.0 * f32::EPSILON;
 
 /// True when the f32 test's determinant `det` may be wrong in sign or hugely off in size: it
 /// is no larger than the rounding error its edge functions can carry. This happens for slivers
 /// thinner than the f32 spacing at their distance from the origin; the distance computed from
 /// such a determinant can land far from the triangle, where no tree cell holding the
 /// triangle sees it. `rel` are the vertices relative to the origin, `sheared` their 2-D
-/// coordinates. The packet test calls it for each of its lanes.
+/// coordinates. The packet test computes it in its lanes (`undecided_lanes` in
+/// `kdtree/packet.rs`, checked against this function in a property test).
 ///
 /// The price: watertightness rests on both triangles of an edge computing its edge function
 /// the same way. Two triangles decided in f64 still do; between a sliver decided in f64 and a

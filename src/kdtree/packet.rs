@@ -22,9 +22,7 @@ use super::lanes::{LaneMask, Lanes};
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node, isa};
-use crate::geometry::{
-    Hit, Ray, Triangle, TriangleLanes, axis_permutation, edge_in_f64, intersect_in_f64, undecided_in_f32,
-};
+use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, TriangleLanes, axis_permutation, edge_in_f64, intersect_in_f64};
 use glam::Vec4;
 use std::mem::MaybeUninit;
 
@@ -562,12 +560,14 @@ fn intersect_lanes<const N: usize, L: Lanes<N>>(
     // Vertex `vertex`'s coordinate `k` relative to each ray's origin.
     let rel = |vertex: usize, k: usize| L::splat(tri.coordinate(k)[vertex]) - p.origin[k];
     let (a_z, b_z, c_z) = (rel(0, kz), rel(1, kz), rel(2, kz));
-    let ax = rel(0, kx) - sx * a_z;
-    let ay = rel(0, ky) - sy * a_z;
-    let bx = rel(1, kx) - sx * b_z;
-    let by = rel(1, ky) - sy * b_z;
-    let cx = rel(2, kx) - sx * c_z;
-    let cy = rel(2, ky) - sy * c_z;
+    let (a_x, b_x, c_x) = (rel(0, kx), rel(1, kx), rel(2, kx));
+    let (a_y, b_y, c_y) = (rel(0, ky), rel(1, ky), rel(2, ky));
+    let ax = a_x - sx * a_z;
+    let ay = a_y - sy * a_z;
+    let bx = b_x - sx * b_z;
+    let by = b_y - sy * b_z;
+    let cx = c_x - sx * c_z;
+    let cy = c_y - sy * c_z;
     let mut u = cx * by - cy * bx;
     let mut v = ax * cy - ay * cx;
     let mut w = bx * ay - by * ax;
@@ -592,24 +592,40 @@ fn intersect_lanes<const N: usize, L: Lanes<N>>(
     let valid = inside & det.cmpne(zero) & t.cmpge(p.tmin) & t.cmple(tmax) & t.abs().cmplt(L::splat(f32::INFINITY));
     let mut hits = LaneHits { valid, t, det, v, w };
     if inside.any() {
-        let sheared = [ax, ay, bx, by, cx, cy].map(|c| c.to_array());
-        let mut answers = LaneAnswers {
-            valid: hits.valid.bits(),
-            t: hits.t.to_array(),
-            det: hits.det.to_array(),
-            v: hits.v.to_array(),
-            w: hits.w.to_array(),
-        };
-        redo_undecided_lanes(p, &tri.triangle(), inside.bits(), &sheared, &tmax.to_array(), &mut answers);
-        hits = LaneHits {
-            valid: L::Mask::from_bits(answers.valid),
-            t: L::from_array(answers.t),
-            det: L::from_array(answers.det),
-            v: L::from_array(answers.v),
-            w: L::from_array(answers.w),
-        };
+        let rel = [a_x, a_y, a_z, b_x, b_y, b_z, c_x, c_y, c_z];
+        let undecided = inside & undecided_lanes(det, &rel, &[ax, ay, bx, by, cx, cy]);
+        if undecided.any() {
+            let mut answers = LaneAnswers {
+                valid: hits.valid.bits(),
+                t: hits.t.to_array(),
+                det: hits.det.to_array(),
+                v: hits.v.to_array(),
+                w: hits.w.to_array(),
+            };
+            redo_undecided_lanes(p, &tri.triangle(), undecided.bits(), &tmax.to_array(), &mut answers);
+            hits = LaneHits {
+                valid: L::Mask::from_bits(answers.valid),
+                t: L::from_array(answers.t),
+                det: L::from_array(answers.det),
+                v: L::from_array(answers.v),
+                w: L::from_array(answers.w),
+            };
+        }
     }
     hits
+}
+
+/// The single-ray test's [`undecided_in_f32`] in every lane at once, with the same answer in
+/// each: `rel` are the nine vertex coordinates relative to the origin (in any order: a maximum
+/// is exact whatever the order), `sheared` the six sheared ones. `x.abs().max(m)` skips a NaN
+/// `x` as `f32::max` does, since the SIMD maximum returns its second operand on NaN and `m`
+/// never is NaN.
+#[inline(always)]
+fn undecided_lanes<const N: usize, L: Lanes<N>>(det: L, rel: &[L; 9], sheared: &[L; 6]) -> L::Mask {
+    let largest = |m: L, x: &L| x.abs().max(m);
+    let s = rel.iter().fold(L::splat(0.0), largest);
+    let p = sheared.iter().fold(L::splat(0.0), largest);
+    det.abs().cmple(L::splat(DET_ERROR) * s * p) | det.cmpne(det)
 }
 
 /// [`LaneHits`] as plain numbers, for the out-of-line part of the test.
@@ -621,35 +637,87 @@ struct LaneAnswers<const N: usize> {
     w: [f32; N],
 }
 
-/// Lanes that passed the sign test with a determinant within its rounding error are decided
-/// again in f64: each inside lane asks the single-ray test's own `undecided_in_f32` with its
-/// lane's values (the same f32 numbers, so the same lanes) and gets the same f64 answer. Out of
-/// line: the packet loop runs it only when a lane is inside. It reads plain numbers only (the
-/// lane types' operations are compiled into the callers' instruction-set copies, not here).
+/// The lanes in `undecided` (whose determinant is within its rounding error) decided again by
+/// the single-ray test's f64 test, so they get its answers. Out of line and rare: only slivers
+/// thinner than the f32 spacing get here. It reads plain numbers only (the lane types'
+/// operations are compiled into the callers' instruction-set copies, not here).
+#[cold]
 #[inline(never)]
 fn redo_undecided_lanes<const N: usize, L>(
     p: &PacketRays<N, L>,
     tri: &Triangle,
-    inside: u32,
-    sheared: &[[f32; N]; 6],
+    undecided: u32,
     tmax: &[f32; N],
     answers: &mut LaneAnswers<N>,
 ) {
-    let mut bits = inside;
+    let mut bits = undecided;
     while bits != 0 {
         let l = bits.trailing_zeros() as usize;
         bits &= bits - 1;
         let (origin, direction, tmin) = p.scalar[l];
-        let rel = [tri.a - origin, tri.b - origin, tri.c - origin];
-        if !undecided_in_f32(answers.det[l], rel, sheared.map(|c| c[l])) {
-            continue;
-        }
         let hit = intersect_in_f64(origin, direction, p.permutation, tri, tmin, tmax[l]);
         answers.valid &= !(1 << l);
         if let Some(h) = hit {
             // det = 1 makes the caller's barycentrics `v / det`, `w / det` these exactly.
             (answers.t[l], answers.det[l], answers.v[l], answers.w[l]) = (h.t, 1.0, h.u, h.v);
             answers.valid |= 1 << l;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::undecided_in_f32;
+    use glam::Vec3;
+    use proptest::prelude::*;
+
+    /// Ordinary values, and the ones where vector and scalar maxima could part: zeros of both
+    /// signs, subnormals, infinities and NaN.
+    fn value() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            4 => -1e3f32..1e3,
+            1 => -1e-30f32..1e-30,
+            1 => prop::sample::select(vec![0.0, -0.0, 1e-45, -1e-45, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 3e38]),
+        ]
+    }
+
+    /// `undecided_lanes` in `N` lanes against `undecided_in_f32` on each lane's numbers.
+    fn check<const N: usize, L: Lanes<N>>(values: &[f32], det_scale: f32) -> Result<(), TestCaseError> {
+        let lanes = |i: usize| L::from_array(std::array::from_fn(|l| values[N * i + l]));
+        let det = lanes(0) * L::splat(det_scale);
+        let rel: [L; 9] = std::array::from_fn(|i| lanes(1 + i));
+        let sheared: [L; 6] = std::array::from_fn(|i| lanes(10 + i));
+        let flags = undecided_lanes(det, &rel, &sheared).bits();
+        for l in 0..N {
+            let at = |v: &L| v.to_array()[l];
+            let vertex = |v: usize| Vec3::new(at(&rel[3 * v]), at(&rel[3 * v + 1]), at(&rel[3 * v + 2]));
+            let expected = undecided_in_f32(at(&det), [vertex(0), vertex(1), vertex(2)], sheared.map(|c| at(&c)));
+            prop_assert_eq!(flags & (1 << l) != 0, expected, "lane {} of {}", l, N);
+        }
+        Ok(())
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn check_sixteen(values: &[f32], det_scale: f32) -> Result<(), TestCaseError> {
+        check::<16, crate::kdtree::lanes::F32x16>(values, det_scale)
+    }
+
+    proptest! {
+        /// Every lane of `undecided_lanes` answers as `undecided_in_f32` does on that lane's
+        /// numbers, in four lanes and (where the processor has AVX-512) in sixteen.
+        #[test]
+        fn undecided_lanes_answer_like_the_scalar_check(
+            values in prop::collection::vec(value(), 16 * 16),
+            det_scale in prop::sample::select(vec![1.0f32, 1e-6, 1e-12, 0.0]),
+        ) {
+            check::<4, Vec4>(&values, det_scale)?;
+            #[cfg(target_arch = "x86_64")]
+            if is_x86_feature_detected!("avx512f") {
+                // SAFETY: the processor has AVX-512F.
+                unsafe { check_sixteen(&values, det_scale)? };
+            }
         }
     }
 }
