@@ -107,8 +107,9 @@ impl Intersector for KdTree {
     fn first_hit(&self, ray: &Ray) -> Option<Hit> {
         KdTree::first_hit(self, ray)
     }
-    /// Coherent groups of four go through the packet traversal, the other rays through the
-    /// interleaved tracer (see [`KdTree::intersect_stream`]).
+    /// Coherent groups of four (sixteen on processors with AVX-512) go through the packet
+    /// traversal, the other rays through the interleaved tracer (see
+    /// [`KdTree::intersect_stream`]).
     fn closest_hits(&self, rays: &[Ray], out: &mut [Option<Hit>]) {
         self.intersect_stream(rays, out);
     }

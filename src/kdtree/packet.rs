@@ -704,6 +704,46 @@ mod tests {
         check::<16, crate::kdtree::lanes::F32x16>(values, det_scale)
     }
 
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn wide_coherent_groups(rays: &[Ray], scene_scale: f32) -> usize {
+        use crate::kdtree::lanes::F32x16;
+        rays.chunks_exact(WIDE_PACKET_SIZE)
+            .filter(|g| {
+                let group: &[Ray; WIDE_PACKET_SIZE] = (*g).try_into().unwrap();
+                may_cohere(&group[0], &group[WIDE_PACKET_SIZE - 1], scene_scale)
+                    && RayLanes::<WIDE_PACKET_SIZE, F32x16>::gather(group).is_coherent(scene_scale)
+            })
+            .count()
+    }
+
+    /// A camera's rays travel as sixteen-ray packets in the AVX-512 batch (all groups but
+    /// those that wrap around a row end), and random rays never do.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn camera_rays_travel_as_wide_packets() {
+        if !is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let bounds = crate::geometry::Aabb::new(Vec3::ZERO, Vec3::new(1.0, 0.8, 0.6));
+        let camera = crate::tools::rays::camera_rays(&bounds, 90_000);
+        // SAFETY: the processor has AVX-512F.
+        let coherent = unsafe { wide_coherent_groups(&camera, 1.0) };
+        let groups = camera.len() / WIDE_PACKET_SIZE;
+        assert!(coherent * 100 >= groups * 90, "{coherent} of {groups} camera groups of sixteen are coherent");
+        let random: Vec<Ray> = (0..4000)
+            .map(|i| {
+                let f = i as f32;
+                Ray::new(
+                    Vec3::new(f.sin(), f.cos(), (3.0 * f).sin()),
+                    Vec3::new((7.0 * f).cos(), (5.0 * f).sin(), (2.0 * f).cos()),
+                )
+            })
+            .collect();
+        // SAFETY: as above.
+        assert_eq!(unsafe { wide_coherent_groups(&random, 1.0) }, 0);
+    }
+
     proptest! {
         /// Every lane of `undecided_lanes` answers as `undecided_in_f32` does on that lane's
         /// numbers, in four lanes and (where the processor has AVX-512) in sixteen.
