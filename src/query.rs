@@ -10,15 +10,30 @@ use rayon::prelude::*;
 const BATCH_CHUNK: usize = 1024;
 
 /// `query` over consecutive runs of rays (each at most [`BATCH_CHUNK`] long, in order) on the
-/// current rayon pool.
-fn map_ray_runs<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&[Ray], &mut [T]) + Sync) -> Vec<T> {
-    let mut out = vec![T::default(); rays.len()];
-    out.par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(|(answers, rays)| query(rays, answers));
+/// current rayon pool. Each run answers into a buffer on its thread's stack, copied into the
+/// result's uninitialized memory: filling the result with defaults first was one thread
+/// writing 20 MB per million closest hits before the parallel part began.
+fn map_ray_runs<T: Copy + Default + Send>(rays: &[Ray], query: impl Fn(&[Ray], &mut [T]) + Sync) -> Vec<T> {
+    let mut out = Vec::with_capacity(rays.len());
+    out.spare_capacity_mut()[..rays.len()].par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(
+        |(slots, rays)| {
+            let mut buffer = [T::default(); BATCH_CHUNK];
+            let answers = &mut buffer[..rays.len()];
+            query(rays, answers);
+            for (slot, &answer) in slots.iter_mut().zip(answers.iter()) {
+                slot.write(answer);
+            }
+        },
+    );
+    // SAFETY: the runs' slots cover the first `rays.len()` elements exactly (the same chunk
+    // size over slices of the same length), and each run wrote all of its slots; a panic in a
+    // run propagates before this line, leaving the vector empty.
+    unsafe { out.set_len(rays.len()) };
     out
 }
 
 /// `query` for every ray, in order, in parallel as [`map_ray_runs`] schedules it.
-pub(crate) fn map_rays<T: Clone + Default + Send>(rays: &[Ray], query: impl Fn(&Ray) -> T + Sync) -> Vec<T> {
+pub(crate) fn map_rays<T: Copy + Default + Send>(rays: &[Ray], query: impl Fn(&Ray) -> T + Sync) -> Vec<T> {
     map_ray_runs(rays, |rays, answers| {
         for (a, r) in answers.iter_mut().zip(rays) {
             *a = query(r);
@@ -127,9 +142,19 @@ impl Intersector for KdTree {
         let chooser = ScatteredChooser::for_batch(rays.len());
         map_ray_runs(rays, |r, out| self.intersect_run(r, out, chooser.as_ref()))
     }
-    /// As [`Intersector::intersect_all`], each ray stopping at its first hit.
+    /// As [`Intersector::intersect_all`], each ray stopping at its first hit. Each run turns
+    /// its hits into flags on its own thread (the whole batch's hits turned into flags
+    /// afterwards on one thread made any-hit queries on camera rays slower than closest-hit).
     fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
-        self.first_hit_all(rays).iter().map(Option::is_some).collect()
+        let chooser = ScatteredChooser::for_batch(rays.len());
+        map_ray_runs(rays, |r, out| {
+            let mut hits = [None; BATCH_CHUNK];
+            let hits = &mut hits[..r.len()];
+            self.first_hit_run(r, hits, chooser.as_ref());
+            for (o, h) in out.iter_mut().zip(hits.iter()) {
+                *o = h.is_some();
+            }
+        })
     }
     /// As [`Intersector::intersect_all`], each ray stopping at its first hit.
     fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {
@@ -150,5 +175,22 @@ impl Intersector for BruteForce {
     }
     fn triangle(&self, index: u32) -> Option<Triangle> {
         self.triangles().get(index as usize).copied()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Vec3;
+
+    /// Every ray gets its own answer, in order, whatever the batch's length against the run
+    /// length (empty, one short of a run, exactly one, one over, several).
+    #[test]
+    fn batches_answer_every_ray_in_order() {
+        for n in [0, 1, BATCH_CHUNK - 1, BATCH_CHUNK, BATCH_CHUNK + 1, 5 * BATCH_CHUNK + 17] {
+            let rays: Vec<Ray> = (0..n).map(|i| Ray::new(Vec3::new(i as f32, 0.0, 0.0), Vec3::X)).collect();
+            let answers = map_rays(&rays, |r| r.origin.x as u32);
+            assert_eq!(answers, (0..n as u32).collect::<Vec<_>>(), "{n} rays");
+        }
     }
 }
