@@ -311,33 +311,48 @@ impl KdTree {
     ) {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
         let mut others = Vec::with_capacity(rays.len());
-        let mut narrow_from = 0;
-        #[cfg(target_arch = "x86_64")]
-        if wide {
-            use super::lanes::F32x16;
-            for (g, group) in rays.chunks_exact(WIDE_PACKET_SIZE).enumerate() {
-                let group: &[Ray; WIDE_PACKET_SIZE] = group.try_into().expect("chunks of WIDE_PACKET_SIZE");
-                let first = g * WIDE_PACKET_SIZE;
-                let coherent = may_cohere(&group[0], &group[WIDE_PACKET_SIZE - 1], self.scene_scale)
-                    .then(|| RayLanes::<WIDE_PACKET_SIZE, F32x16>::gather(group))
-                    .filter(|lanes| lanes.is_coherent(self.scene_scale));
-                if let Some(lanes) = coherent {
-                    let answers = self.traverse_packet::<ANY_HIT, WIDE_PACKET_SIZE, F32x16>(group, &lanes);
-                    out[first..first + WIDE_PACKET_SIZE].copy_from_slice(&answers);
-                } else {
-                    let range = first..first + WIDE_PACKET_SIZE;
-                    self.stream_quads::<ANY_HIT>(&rays[range.clone()], first, &mut out[range], &mut others);
-                }
-            }
-            narrow_from = rays.len() - rays.len() % WIDE_PACKET_SIZE;
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = wide;
+        let narrow_from = if wide { self.stream_wide::<ANY_HIT>(rays, out, &mut others) } else { 0 };
         self.stream_quads::<ANY_HIT>(&rays[narrow_from..], narrow_from, &mut out[narrow_from..], &mut others);
         match chooser {
             Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out),
             None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out),
         }
+    }
+
+    /// The whole groups of [`WIDE_PACKET_SIZE`] rays: one packet each for the coherent ones,
+    /// the four-ray classification for the others; the index after the last whole group.
+    /// Only the AVX-512 copy calls it (the sixteen lanes are AVX-512 registers).
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    fn stream_wide<const ANY_HIT: bool>(
+        &self,
+        rays: &[Ray],
+        out: &mut [Option<Hit>],
+        others: &mut Vec<usize>,
+    ) -> usize {
+        use super::lanes::F32x16;
+        for (g, group) in rays.chunks_exact(WIDE_PACKET_SIZE).enumerate() {
+            let group: &[Ray; WIDE_PACKET_SIZE] = group.try_into().expect("chunks of WIDE_PACKET_SIZE");
+            let first = g * WIDE_PACKET_SIZE;
+            let coherent = may_cohere(&group[0], &group[WIDE_PACKET_SIZE - 1], self.scene_scale)
+                .then(|| RayLanes::<WIDE_PACKET_SIZE, F32x16>::gather(group))
+                .filter(|lanes| lanes.is_coherent(self.scene_scale));
+            if let Some(lanes) = coherent {
+                let answers = self.traverse_packet::<ANY_HIT, WIDE_PACKET_SIZE, F32x16>(group, &lanes);
+                out[first..first + WIDE_PACKET_SIZE].copy_from_slice(&answers);
+            } else {
+                let range = first..first + WIDE_PACKET_SIZE;
+                self.stream_quads::<ANY_HIT>(&rays[range.clone()], first, &mut out[range], others);
+            }
+        }
+        rays.len() - rays.len() % WIDE_PACKET_SIZE
+    }
+
+    /// Elsewhere there are no sixteen-ray packets: nothing is traced here.
+    #[cfg(not(target_arch = "x86_64"))]
+    #[inline(always)]
+    fn stream_wide<const ANY_HIT: bool>(&self, _: &[Ray], _: &mut [Option<Hit>], _: &mut Vec<usize>) -> usize {
+        0
     }
 
     /// The groups of four of `rays` (which start at index `first` of the batch): packets for
