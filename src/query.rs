@@ -147,14 +147,7 @@ impl Intersector for KdTree {
     /// afterwards on one thread made any-hit queries on camera rays slower than closest-hit).
     fn occluded_all(&self, rays: &[Ray]) -> Vec<bool> {
         let chooser = ScatteredChooser::for_batch(rays.len());
-        map_ray_runs(rays, |r, out| {
-            let mut hits = [None; BATCH_CHUNK];
-            let hits = &mut hits[..r.len()];
-            self.first_hit_run(r, hits, chooser.as_ref());
-            for (o, h) in out.iter_mut().zip(hits.iter()) {
-                *o = h.is_some();
-            }
-        })
+        map_ray_runs(rays, |r, out| self.occluded_run(r, out, chooser.as_ref()))
     }
     /// As [`Intersector::intersect_all`], each ray stopping at its first hit.
     fn first_hit_all(&self, rays: &[Ray]) -> Vec<Option<Hit>> {

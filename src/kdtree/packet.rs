@@ -35,6 +35,10 @@ pub const PACKET_SIZE: usize = 4;
 #[cfg(target_arch = "x86_64")]
 const WIDE_PACKET_SIZE: usize = 16;
 
+/// Rays per piece of an any-hit stream's hit buffer: a multiple of every packet size, so that
+/// the pieces form the groups the whole slice would.
+const FLAG_PIECE: usize = 1024;
+
 /// Smallest cosine between two directions of a coherent packet (about 2.6 degrees apart).
 const COHERENT_COSINE: f32 = 0.999;
 /// Largest distance between two origins of a coherent packet, relative to the scene's size.
@@ -53,7 +57,7 @@ struct PacketEntry<L, M> {
 }
 
 /// The per-lane constants of a coherent packet.
-struct PacketRays<const N: usize, L> {
+struct PacketRays<L> {
     /// Origins, one vector per axis.
     origin: [L; 3],
     /// Reciprocal directions, one vector per axis.
@@ -67,9 +71,6 @@ struct PacketRays<const N: usize, L> {
     tmin: L,
     /// Whether the direction is negative on each axis (the same for every lane).
     dir_negative: [bool; 3],
-    /// Each lane's origin, direction and `tmin` as plain numbers, for the rare lanes that the
-    /// out-of-line f64 test decides.
-    scalar: [(glam::Vec3, glam::Vec3, f32); N],
 }
 
 /// True when four rays can share one packet traversal: all valid, no zero (or subnormal)
@@ -249,11 +250,7 @@ impl KdTree {
 
     /// [`KdTree::intersect_stream`] for any-hit queries.
     pub fn occluded_stream(&self, rays: &[Ray], out: &mut [bool]) {
-        let mut hits = vec![None; rays.len()];
-        self.stream::<true>(rays, &mut hits, None);
-        for (o, h) in out.iter_mut().zip(&hits) {
-            *o = h.is_some();
-        }
+        self.occluded_run(rays, out, None);
     }
 
     /// [`KdTree::intersect_stream`] for [`KdTree::first_hit`].
@@ -270,6 +267,21 @@ impl KdTree {
     /// [`KdTree::first_hit_stream`] for one run of a batch, as [`KdTree::intersect_run`].
     pub(crate) fn first_hit_run(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
         self.stream::<true>(rays, out, chooser);
+    }
+
+    /// [`KdTree::occluded_stream`] for one run of a batch, as [`KdTree::intersect_run`]: the
+    /// first hits of pieces of [`FLAG_PIECE`] rays go to a buffer on the stack and come out
+    /// as flags.
+    pub(crate) fn occluded_run(&self, rays: &[Ray], out: &mut [bool], chooser: Option<&ScatteredChooser>) {
+        assert_eq!(rays.len(), out.len(), "one answer per ray");
+        let mut buffer = [None; FLAG_PIECE];
+        for (rays, out) in rays.chunks(FLAG_PIECE).zip(out.chunks_mut(FLAG_PIECE)) {
+            let hits = &mut buffer[..rays.len()];
+            self.stream::<true>(rays, hits, chooser);
+            for (o, h) in out.iter_mut().zip(hits.iter()) {
+                *o = h.is_some();
+            }
+        }
     }
 
     /// Packets for the coherent groups, alike rays one by one, and the scattered rest
@@ -448,7 +460,7 @@ impl KdTree {
                 let range = node.triangle_range();
                 for leaf_triangle in &self.leaf_triangles[range] {
                     let (tri, lanes) = (leaf_triangle.index, &leaf_triangle.lanes);
-                    let hits = intersect_lanes(&p, lanes, active, best_t);
+                    let hits = intersect_lanes(&p, rays, lanes, active, best_t);
                     for lane in hits.valid.set_lanes() {
                         let t = hits.t.to_array()[lane];
                         if ANY_HIT || Hit::beats(t, tri, &best[lane]) {
@@ -495,7 +507,7 @@ impl KdTree {
         &self,
         rays: &[Ray; N],
         lanes: &RayLanes<N, L>,
-    ) -> Option<(PacketRays<N, L>, L::Mask, L, L)> {
+    ) -> Option<(PacketRays<L>, L::Mask, L, L)> {
         if self.root_box.is_empty() {
             return None;
         }
@@ -543,7 +555,6 @@ impl KdTree {
             shear: [d[kx] / d[kz], d[ky] / d[kz], L::splat(1.0) / d[kz]],
             tmin: lanes.tmin,
             dir_negative: [first.x < 0.0, first.y < 0.0, first.z < 0.0],
-            scalar: rays.each_ref().map(|r| (r.origin, r.direction, r.tmin)),
         };
         Some((p, active, t0, t1))
     }
@@ -561,10 +572,11 @@ struct LaneHits<L, M> {
 /// The watertight test of [`PreparedRay::intersect`](crate::geometry::PreparedRay::intersect)
 /// for the rays of a packet, in the same operations and order, so each lane's result is
 /// bit-identical to the single-ray test. Only lanes in `active` can hit; `tmax` is each lane's
-/// closest hit so far.
+/// closest hit so far. `rays` are the packet's rays, for the rare lanes decided in f64.
 #[inline(always)]
 fn intersect_lanes<const N: usize, L: Lanes<N>>(
-    p: &PacketRays<N, L>,
+    p: &PacketRays<L>,
+    rays: &[Ray; N],
     tri: &TriangleLanes,
     active: L::Mask,
     tmax: L,
@@ -617,7 +629,7 @@ fn intersect_lanes<const N: usize, L: Lanes<N>>(
                 v: hits.v.to_array(),
                 w: hits.w.to_array(),
             };
-            redo_undecided_lanes(p, &tri.triangle(), undecided.bits(), &tmax.to_array(), &mut answers);
+            redo_undecided_lanes(rays, p.permutation, &tri.triangle(), undecided, &tmax.to_array(), &mut answers);
             hits = LaneHits {
                 valid: L::Mask::from_bits(answers.valid),
                 t: L::from_array(answers.t),
@@ -655,22 +667,21 @@ struct LaneAnswers<const N: usize> {
 /// The lanes in `undecided` (whose determinant is within its rounding error) decided again by
 /// the single-ray test's f64 test, so they get its answers. Out of line and rare: only slivers
 /// thinner than the f32 spacing get here. It reads plain numbers only (the lane types'
-/// operations are compiled into the callers' instruction-set copies, not here).
+/// operations are compiled into the callers' instruction-set copies, not here; a mask's
+/// lanes are plain bits).
 #[cold]
 #[inline(never)]
-fn redo_undecided_lanes<const N: usize, L>(
-    p: &PacketRays<N, L>,
+fn redo_undecided_lanes<const N: usize, M: LaneMask>(
+    rays: &[Ray; N],
+    permutation: [usize; 3],
     tri: &Triangle,
-    undecided: u32,
+    undecided: M,
     tmax: &[f32; N],
     answers: &mut LaneAnswers<N>,
 ) {
-    let mut bits = undecided;
-    while bits != 0 {
-        let l = bits.trailing_zeros() as usize;
-        bits &= bits - 1;
-        let (origin, direction, tmin) = p.scalar[l];
-        let hit = intersect_in_f64(origin, direction, p.permutation, tri, tmin, tmax[l]);
+    for l in undecided.set_lanes() {
+        let ray = &rays[l];
+        let hit = intersect_in_f64(ray.origin, ray.direction, permutation, tri, ray.tmin, tmax[l]);
         answers.valid &= !(1 << l);
         if let Some(h) = hit {
             // det = 1 makes the caller's barycentrics `v / det`, `w / det` these exactly.
