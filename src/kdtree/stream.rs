@@ -4,15 +4,18 @@
 //! miss, and the next node's address depends on the previous load. Tracing several rays at
 //! once hides that latency: each step advances one ray by one node and prefetches the node it
 //! goes to next, then moves on to the next ray, so by the time a ray's turn comes back its node
-//! has arrived. Each ray still takes exactly the single-ray path's decisions, in the same order,
-//! so the answers are bit-identical.
+//! has arrived. The steps are branch-free at internal nodes ([`Walk::step_flat`]): the
+//! single-ray loop mispredicts the child choice at most nodes of a scattered ray, and with
+//! several rays in flight a misprediction also throws away the others' work. Each ray still
+//! takes exactly the single-ray path's decisions, in the same order, so the answers are
+//! bit-identical.
 //!
 //! Interleaving is not always faster: when the walks stay in the cache its own work shows. A
 //! large batch therefore times both ways on its own rays and keeps the faster
 //! ([`ScatteredChooser`]).
 
 use super::KdTree;
-use super::traverse::{Silent, Walk, prefetch};
+use super::traverse::{Walk, prefetch};
 use crate::geometry::{Hit, Ray};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::Instant;
@@ -50,7 +53,7 @@ impl KdTree {
         let mut k = 0;
         while !slots.is_empty() {
             let (i, walk) = &mut slots[k];
-            if walk.step::<ANY_HIT, true, _>(self, &mut Silent) {
+            if walk.step_flat::<ANY_HIT>(self) {
                 prefetch(&self.nodes[walk.node as usize]);
                 k += 1;
             } else {
@@ -79,7 +82,7 @@ impl KdTree {
         walk: &mut Walk,
     ) -> Option<usize> {
         for i in pending {
-            if walk.restart(self, &rays[i]) {
+            if walk.restart_flat(self, &rays[i]) {
                 prefetch(&self.nodes[0]);
                 return Some(i);
             }
@@ -233,7 +236,24 @@ mod tests {
             })
             .collect();
         let tree = KdTree::build(&Mesh::from_triangles(&triangles).unwrap(), &BuildConfig::default());
-        let rays: Vec<Ray> = (0..500).map(|_| Ray::new(point() * 2.0 - 0.5, point() - 0.5)).collect();
+        let mut rays: Vec<Ray> = (0..500).map(|_| Ray::new(point() * 2.0 - 0.5, point() - 0.5)).collect();
+        // Rays the flat steps take out of their branch-free path: parallel to an axis plane
+        // (split distances infinite or NaN), starting on split planes (the corners of the
+        // triangles' boxes), some with a short `tmax`.
+        for (k, t) in triangles.iter().enumerate().take(200) {
+            let axis = k % 3;
+            let mut direction = point() - 0.5;
+            direction[axis] = 0.0;
+            if k % 4 == 0 {
+                direction[(axis + 1) % 3] = 0.0;
+            }
+            let origin = if k % 2 == 0 { t.bounds().min } else { t.bounds().max };
+            let mut ray = Ray::new(origin, direction);
+            if k % 5 == 0 {
+                ray.tmax = 0.3;
+            }
+            rays.push(ray);
+        }
         let which: Vec<usize> = (0..rays.len()).filter(|i| i % 3 != 1).collect();
         for way in [Scattered::Interleaved, Scattered::OneByOne] {
             let mut closest = vec![None; rays.len()];

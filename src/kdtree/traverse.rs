@@ -1,7 +1,8 @@
 //! Ray traversal: front to back with a small stack, as in Physically Based Rendering
 //! (3rd ed., 4.4.3), stopping as soon as the closest hit is nearer than the next node. The loop
-//! body is [`Walk::step`] (one node per step, the child choice in `Walk::next_child`), so that
-//! the interleaved tracer of `stream.rs` can advance several rays in turn.
+//! body is [`Walk::step`] (one node per step, the child choice in `Walk::next_child`). The
+//! interleaved tracer of `stream.rs` advances several rays in turn with [`Walk::step_flat`],
+//! the same walk without branches at internal nodes.
 //!
 //! Robustness: split-plane distances and triangle distances carry rounding errors, so the
 //! interval of each child is widened by a conservative bound on those errors. A node is then
@@ -188,14 +189,14 @@ impl KdTree {
         if !walk.restart(self, ray) {
             return None;
         }
-        while walk.step::<ANY_HIT, false, R>(self, rec) {}
+        while walk.step::<ANY_HIT, R>(self, rec) {}
         walk.best
     }
 }
 
-/// One ray's traversal: front to back with a stack, one node per [`Walk::step`]. The single-ray
-/// queries run a walk to its end; the interleaved tracer (`stream.rs`) advances several walks in
-/// turn.
+/// One ray's traversal: front to back with a stack, one node per step. The single-ray queries
+/// run a walk to its end with [`Walk::step`]; the interleaved tracer (`stream.rs`) advances
+/// several walks in turn with [`Walk::step_flat`].
 #[derive(Clone)]
 pub(super) struct Walk {
     tr: TraversalRay,
@@ -215,8 +216,15 @@ pub(super) struct Walk {
     leaf_stage: u8,
     /// Pending far children; entries at and above `stack_len` are unwritten or stale. Left
     /// uninitialized: zeroing 768 bytes per ray was 3-4% of a conference-room query.
-    stack: [MaybeUninit<StackEntry>; MAX_LEVELS as usize],
+    stack: [MaybeUninit<StackEntry>; STACK_SIZE],
 }
+
+/// Room for a push per level, plus the flat walks' bottom entry and the entry they write
+/// before knowing whether it counts.
+const STACK_SIZE: usize = MAX_LEVELS as usize + 2;
+
+/// The node index of a flat walk's bottom stack entry: popping it ends the walk.
+pub(super) const DONE: u32 = u32::MAX;
 
 impl Walk {
     /// A walk with no ray yet; [`Walk::restart`] gives it one.
@@ -235,7 +243,7 @@ impl Walk {
             t1: 0.0,
             stack_len: 0,
             leaf_stage: 0,
-            stack: [MaybeUninit::uninit(); MAX_LEVELS as usize],
+            stack: [MaybeUninit::uninit(); STACK_SIZE],
         }
     }
 
@@ -261,15 +269,9 @@ impl Walk {
     }
 
     /// Handles the current node and moves to the next; false when the walk is over. With
-    /// `ANY_HIT` the walk ends at the first hit. With `STAGED` a leaf takes two steps: the
-    /// first prefetches its triangles, the second tests them, so that an interleaving caller
-    /// overlaps those loads with other rays' work.
+    /// `ANY_HIT` the walk ends at the first hit.
     #[inline(always)]
-    pub(super) fn step<const ANY_HIT: bool, const STAGED: bool, R: Recorder>(
-        &mut self,
-        tree: &KdTree,
-        rec: &mut R,
-    ) -> bool {
+    fn step<const ANY_HIT: bool, R: Recorder>(&mut self, tree: &KdTree, rec: &mut R) -> bool {
         let node: Node = tree.nodes[self.node as usize];
         if !node.is_leaf() {
             rec.visit(self.node);
@@ -279,14 +281,6 @@ impl Walk {
             }
         } else {
             let leaf = &tree.leaf_triangles[node.triangle_range()];
-            if STAGED {
-                if self.leaf_stage == 0 && !leaf.is_empty() {
-                    prefetch_all(leaf);
-                    self.leaf_stage = 1;
-                    return true;
-                }
-                self.leaf_stage = 0;
-            }
             rec.visit(self.node);
             rec.tests(leaf.len() as u32);
             for triangle in leaf {
@@ -358,6 +352,111 @@ impl Walk {
     fn push(&mut self, node: u32, tmin: f32, tmax: f32) {
         self.stack[self.stack_len] = MaybeUninit::new(StackEntry { node, tmin, tmax });
         self.stack_len += 1;
+    }
+}
+
+impl Walk {
+    /// [`Walk::restart`] for [`Walk::step_flat`]: the stack starts with an entry whose node is
+    /// [`DONE`], so that popping never needs to ask whether the stack is empty.
+    #[inline(always)]
+    pub(super) fn restart_flat(&mut self, tree: &KdTree, ray: &Ray) -> bool {
+        if !self.restart(tree, ray) {
+            return false;
+        }
+        self.push(DONE, f32::NEG_INFINITY, f32::NEG_INFINITY);
+        true
+    }
+
+    /// [`Walk::step`] without branches at internal nodes, for the interleaved tracer: the
+    /// child choice, the push, and the pop when no child is needed are computed and selected,
+    /// not branched on. On scattered rays the single-ray loop mispredicts a branch at most
+    /// nodes, and in an interleaved loop each misprediction also throws away the work of the
+    /// other rays in flight. A leaf takes two steps: the first prefetches its triangles, the
+    /// second tests them, so that those loads overlap with other rays' work. The walk visits
+    /// the nodes of [`Walk::step`] in the same order, except that a popped node that starts
+    /// beyond the closest hit takes a step of its own (which pops again). False when the walk
+    /// is over.
+    #[inline(always)]
+    pub(super) fn step_flat<const ANY_HIT: bool>(&mut self, tree: &KdTree) -> bool {
+        let node: Node = tree.nodes[self.node as usize];
+        if node.is_leaf() {
+            // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
+            let leaf = if self.t0 <= self.best_t { &tree.leaf_triangles[node.triangle_range()] } else { &[] };
+            if self.leaf_stage == 0 && !leaf.is_empty() {
+                prefetch_all(leaf);
+                self.leaf_stage = 1;
+                return true;
+            }
+            self.leaf_stage = 0;
+            for triangle in leaf {
+                if let Some(h) = self.prepared.intersect_lanes(&triangle.lanes, self.tmin, self.best_t) {
+                    let tri = triangle.index;
+                    if ANY_HIT {
+                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                        return false;
+                    }
+                    if Hit::beats(h.t, tri, &self.best) {
+                        self.best_t = h.t;
+                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
+                    }
+                }
+            }
+            self.stack_len -= 1;
+            // SAFETY: a walk that goes on has not popped its bottom entry, so the entries below
+            // `stack_len` were written by `push`.
+            let e = unsafe { self.stack[self.stack_len].assume_init() };
+            (self.node, self.t0, self.t1) = (e.node, e.tmin, e.tmax);
+            return self.node != DONE;
+        }
+        let tr = &self.tr;
+        let axis = node.axis();
+        let split = node.split();
+        let (left, right) = (self.node + 1, node.right_child());
+        let negative = self.dir_negative[axis];
+        let first = if negative { right } else { left };
+        let second = if negative { left } else { right };
+        let t_split = (split - tr.origin[axis]) * tr.inv_dir[axis];
+        let (t0, t1) = (self.t0, self.t1);
+        let (needs_first, needs_second, near, far) = if t_split.abs() < f32::INFINITY {
+            let pad = tr.pad_at(t_split);
+            let (near, far) = (t_split - pad, t_split + pad);
+            // The single-ray loop's `far < t0` and `near > t1` negated (nothing here is NaN).
+            (far >= t0, near <= t1, near, far)
+        } else {
+            self.unsplit_choice(axis, split, first == left)
+        };
+        // A node that starts beyond the closest hit needs nothing (a stale stack entry).
+        let alive = t0 <= self.best_t;
+        let (needs_first, needs_second) = (needs_first & alive, needs_second & alive);
+        let both = needs_first & needs_second;
+        // Written whether or not it is pushed: a store is cheaper than a branch.
+        self.stack[self.stack_len] = MaybeUninit::new(StackEntry { node: second, tmin: t0.max(near), tmax: t1 });
+        self.stack_len += (both & (second < tree.empty_tail)) as usize;
+        let next = if needs_first { first } else { second };
+        let goes_on = (needs_first | needs_second) & (next < tree.empty_tail);
+        // SAFETY: as above, the bottom entry at least was written by `push`.
+        let top = unsafe { self.stack[self.stack_len - 1].assume_init() };
+        let t1_next = if both { t1.min(far) } else { t1 };
+        self.node = if goes_on { next } else { top.node };
+        self.t0 = if goes_on { t0 } else { top.tmin };
+        self.t1 = if goes_on { t1_next } else { top.tmax };
+        self.stack_len -= (!goes_on) as usize;
+        self.node != DONE
+    }
+
+    /// [`Walk::step_flat`]'s choice when the split distance is not finite, as the single-ray
+    /// loop makes it: the origin's side alone for a ray parallel to the plane, both children
+    /// (the far one with the whole interval) for a ray in it. Returns whether the first and
+    /// the second child are needed, and the bounds of the split distance.
+    #[cold]
+    fn unsplit_choice(&self, axis: usize, split: f32, left_is_first: bool) -> (bool, bool, f32, f32) {
+        let tr = &self.tr;
+        if tr.direction[axis] == 0.0 && tr.origin[axis] != split {
+            let first_side = (tr.origin[axis] < split) == left_is_first;
+            (first_side, !first_side, f32::NEG_INFINITY, f32::INFINITY)
+        } else {
+            (true, true, f32::NEG_INFINITY, f32::INFINITY)
+        }
     }
 }
 
