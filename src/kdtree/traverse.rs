@@ -378,7 +378,10 @@ impl Walk {
     /// is over.
     #[inline(always)]
     pub(super) fn step_flat<const ANY_HIT: bool>(&mut self, tree: &KdTree) -> bool {
-        let node: Node = tree.nodes[self.node as usize];
+        debug_assert!(self.node < tree.nodes.len() as u32);
+        // SAFETY: a walk that goes on is at a node of the tree: the root, a child (below the
+        // empty tail, so stored) or a pushed one.
+        let node: Node = unsafe { *tree.nodes.get_unchecked(self.node as usize) };
         if node.is_leaf() {
             // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
             let leaf = if self.t0 <= self.best_t { &tree.leaf_triangles[node.triangle_range()] } else { &[] };
@@ -404,7 +407,7 @@ impl Walk {
             self.stack_len -= 1;
             // SAFETY: a walk that goes on has not popped its bottom entry, so the entries below
             // `stack_len` were written by `push`.
-            let e = unsafe { self.stack[self.stack_len].assume_init() };
+            let e = unsafe { self.stack.get_unchecked(self.stack_len).assume_init() };
             (self.node, self.t0, self.t1) = (e.node, e.tmin, e.tmax);
             return self.node != DONE;
         }
@@ -430,12 +433,16 @@ impl Walk {
         let (needs_first, needs_second) = (needs_first & alive, needs_second & alive);
         let both = needs_first & needs_second;
         // Written whether or not it is pushed: a store is cheaper than a branch.
-        self.stack[self.stack_len] = MaybeUninit::new(StackEntry { node: second, tmin: t0.max(near), tmax: t1 });
+        debug_assert!(self.stack_len < STACK_SIZE);
+        // SAFETY: at most one entry per level above the bottom one, so `stack_len` is below
+        // `MAX_LEVELS + 2`.
+        *unsafe { self.stack.get_unchecked_mut(self.stack_len) } =
+            MaybeUninit::new(StackEntry { node: second, tmin: t0.max(near), tmax: t1 });
         self.stack_len += (both & (second < tree.empty_tail)) as usize;
         let next = if needs_first { first } else { second };
         let goes_on = (needs_first | needs_second) & (next < tree.empty_tail);
         // SAFETY: as above, the bottom entry at least was written by `push`.
-        let top = unsafe { self.stack[self.stack_len - 1].assume_init() };
+        let top = unsafe { self.stack.get_unchecked(self.stack_len - 1).assume_init() };
         let t1_next = if both { t1.min(far) } else { t1 };
         self.node = if goes_on { next } else { top.node };
         self.t0 = if goes_on { t0 } else { top.tmin };
