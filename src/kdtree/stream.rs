@@ -114,10 +114,11 @@ const TIMED_MIN_RAYS: usize = 64;
 
 /// Chooses, for the runs of one batch query, the faster way to trace scattered rays, by
 /// timing both on the batch's own rays. Interleaving hides the cache misses of rays whose
-/// nodes are not in the cache, but costs work of its own: on this project's machine it was
-/// 1.5x faster than one ray at a time on the dragon's diffuse rays and 0.86x as fast on the
-/// conference room's diffuse rays, whose short walks stay in the cache, and which side a
-/// batch falls on depends on the machine as much as on the scene. Both ways give the same
+/// nodes are not in the cache and the mispredicted branches of long walks, but costs work of
+/// its own: on this project's machine (one thread) it was 1.81x faster than one ray at a time
+/// on the dragon's diffuse rays and 0.90x as fast on the conference room's diffuse rays, whose
+/// short walks stay in the cache, and which side a batch falls on depends on the machine as
+/// much as on the scene. Both ways give the same
 /// answers, bit for bit, so the choice changes only the speed.
 #[derive(Debug, Default)]
 pub(crate) struct ScatteredChooser {
