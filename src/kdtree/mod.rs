@@ -23,6 +23,8 @@ mod packet;
 mod stats;
 mod stream;
 mod traverse;
+#[cfg(target_arch = "x86_64")]
+mod wide_walk;
 
 pub use config::{BuildConfig, MAX_LEVELS, Strategy};
 pub use cost::SahCost;

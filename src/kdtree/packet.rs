@@ -326,8 +326,8 @@ impl KdTree {
         let narrow_from = if wide { self.stream_wide::<ANY_HIT>(rays, out, &mut others) } else { 0 };
         self.stream_quads::<ANY_HIT>(&rays[narrow_from..], narrow_from, &mut out[narrow_from..], &mut others);
         match chooser {
-            Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out),
-            None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out),
+            Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out, wide),
+            None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out, wide),
         }
     }
 

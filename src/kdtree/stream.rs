@@ -152,7 +152,7 @@ impl ScatteredChooser {
     }
 
     /// Traces `rays[i]` for every `i` in `which` the way [`ScatteredChooser::pick`] says, and
-    /// times it.
+    /// times it; `wide` as in [`KdTree::trace_scattered`].
     #[inline(always)]
     pub(super) fn trace<const ANY_HIT: bool>(
         &self,
@@ -160,10 +160,11 @@ impl ScatteredChooser {
         rays: &[Ray],
         which: &[usize],
         out: &mut [Option<Hit>],
+        wide: bool,
     ) {
         let way = self.pick();
         let start = Instant::now();
-        tree.trace_scattered::<ANY_HIT>(way, rays, which, out);
+        tree.trace_scattered::<ANY_HIT>(way, rays, which, out, wide);
         if which.len() >= TIMED_MIN_RAYS {
             self.record(way, start.elapsed().as_nanos() as u64, which.len());
         }
@@ -179,7 +180,10 @@ impl ScatteredChooser {
 }
 
 impl KdTree {
-    /// Answers `rays[i]` for every `i` in `which` into `out[i]`, traced `way`.
+    /// Answers `rays[i]` for every `i` in `which` into `out[i]`, traced `way`. With `wide`, the
+    /// interleaved way runs sixteen walks in the lanes of AVX-512 registers (`wide_walk.rs`)
+    /// instead of sixteen scalar walks in turn; `wide` must be true only where
+    /// [`use_avx512`](super::isa::use_avx512) is (the batch loop's AVX-512 copy passes it).
     #[inline(always)]
     pub(super) fn trace_scattered<const ANY_HIT: bool>(
         &self,
@@ -187,9 +191,20 @@ impl KdTree {
         rays: &[Ray],
         which: &[usize],
         out: &mut [Option<Hit>],
+        wide: bool,
     ) {
         match way {
-            Scattered::Interleaved => self.trace_interleaved::<ANY_HIT>(rays, which.iter().copied(), out),
+            Scattered::Interleaved => {
+                #[cfg(target_arch = "x86_64")]
+                if wide {
+                    // SAFETY: `wide` is true only where `use_avx512` is (see above), so the
+                    // processor has every feature of the AVX-512 copies.
+                    return unsafe { self.trace_wide::<ANY_HIT>(rays, which, out) };
+                }
+                #[cfg(not(target_arch = "x86_64"))]
+                let _ = wide;
+                self.trace_interleaved::<ANY_HIT>(rays, which.iter().copied(), out)
+            }
             Scattered::OneByOne => {
                 for &i in which {
                     out[i] = self.trace_inline::<ANY_HIT>(&rays[i]);
@@ -256,15 +271,23 @@ mod tests {
             rays.push(ray);
         }
         let which: Vec<usize> = (0..rays.len()).filter(|i| i % 3 != 1).collect();
-        for way in [Scattered::Interleaved, Scattered::OneByOne] {
+        // The sixteen-lane walks where this processor can run them.
+        #[cfg(target_arch = "x86_64")]
+        let wide = crate::kdtree::isa::use_avx512();
+        #[cfg(not(target_arch = "x86_64"))]
+        let wide = false;
+        for (way, wide) in
+            [(Scattered::Interleaved, false), (Scattered::OneByOne, false), (Scattered::Interleaved, wide)]
+        {
             let mut closest = vec![None; rays.len()];
-            tree.trace_scattered::<false>(way, &rays, &which, &mut closest);
+            tree.trace_scattered::<false>(way, &rays, &which, &mut closest, wide);
             let mut first = vec![None; rays.len()];
-            tree.trace_scattered::<true>(way, &rays, &which, &mut first);
+            tree.trace_scattered::<true>(way, &rays, &which, &mut first, wide);
             for i in 0..rays.len() {
                 let wanted = which.contains(&i);
-                assert_eq!(closest[i], if wanted { tree.intersect(&rays[i]) } else { None }, "{way:?}, ray {i}");
-                assert_eq!(first[i], if wanted { tree.first_hit(&rays[i]) } else { None }, "{way:?}, ray {i}");
+                let label = format!("{way:?}, wide {wide}, ray {i}");
+                assert_eq!(closest[i], if wanted { tree.intersect(&rays[i]) } else { None }, "{label}");
+                assert_eq!(first[i], if wanted { tree.first_hit(&rays[i]) } else { None }, "{label}");
             }
         }
     }

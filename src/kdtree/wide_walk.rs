@@ -1,0 +1,347 @@
+//! Sixteen unrelated rays walking the tree at once, one per lane of AVX-512 registers: the
+//! scattered rays' tracer of the batch's AVX-512 copy.
+//!
+//! The interleaved tracer of `stream.rs` advances 16 walks in turn, one scalar step at a time;
+//! on scattered rays it is bound by the instructions of those steps (about a hundred per node).
+//! Here each lane holds one walk and a round advances every lane at an internal node by one
+//! node with vector instructions: the sixteen nodes are gathered, the child choice is computed
+//! in the lanes, the far children are scattered to per-lane stacks and the popped entries
+//! gathered back. Lanes at a leaf are handled one by one with the scalar triangle test: a lane
+//! that reaches a leaf asks for its triangles in that round and tests them in the next, so that
+//! the load overlaps with the other lanes' steps. A lane whose walk ends takes the next ray.
+//!
+//! Each lane makes exactly the decisions of `Walk::step_flat` (the same IEEE
+//! operations on the same numbers, with no fused multiply-add and `MINPS`/`MAXPS` only where no
+//! operand can be NaN), so the answers are those of the single-ray queries, bit for bit.
+//!
+//! One thread, 300,000 rays, against the interleaved scalar walks: the bunny's diffuse and
+//! random rays 0.71 and 0.78 of the time, the dragon's 0.82 and 0.86, the conference room's 0.74
+//! and 0.95, Sponza's 0.95 and 0.79.
+
+use super::KdTree;
+use super::traverse::{DONE, SPLIT_ERROR, TraversalRay, prefetch, prefetch_all};
+use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
+use std::arch::x86_64::*;
+
+/// Lanes, so walks in flight.
+const LANES: usize = 16;
+/// Stack entries per lane: one push per level, plus the bottom entry.
+const STACK_DEPTH: usize = super::MAX_LEVELS as usize + 2;
+
+/// One value per lane, aligned for a vector load.
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+struct PerLane<T: Copy>([T; LANES]);
+
+/// The walks of the sixteen lanes, structure of arrays: the vector part loads and stores whole
+/// rows, the scalar part (leaves, new rays) reads and writes single lanes.
+struct Walks {
+    node: PerLane<u32>,
+    t0: PerLane<f32>,
+    t1: PerLane<f32>,
+    best_t: PerLane<f32>,
+    /// Stack length per lane; entry 0 is a bottom entry whose node is [`DONE`].
+    stack_len: PerLane<u32>,
+    origin: [PerLane<f32>; 3],
+    direction: [PerLane<f32>; 3],
+    inv_dir: [PerLane<f32>; 3],
+    pad: PerLane<f32>,
+    tmin: PerLane<f32>,
+    /// Per axis, the lanes whose direction is negative on it.
+    negative: [u16; 3],
+    /// Per-lane stacks, entry `k` of lane `l` at row `k`, column `l`.
+    stack_node: Vec<PerLane<u32>>,
+    stack_t0: Vec<PerLane<f32>>,
+    stack_t1: Vec<PerLane<f32>>,
+    prepared: [PreparedRay; LANES],
+    best: [Option<Hit>; LANES],
+    ray: [usize; LANES],
+}
+
+impl Walks {
+    fn new() -> Walks {
+        let zero = PerLane([0.0f32; LANES]);
+        let idle = PreparedRay::new(&Ray::new(Vec3::ZERO, Vec3::X));
+        Walks {
+            node: PerLane([DONE; LANES]),
+            t0: zero,
+            t1: zero,
+            best_t: zero,
+            stack_len: PerLane([0; LANES]),
+            origin: [zero; 3],
+            direction: [zero; 3],
+            inv_dir: [zero; 3],
+            pad: zero,
+            tmin: zero,
+            negative: [0; 3],
+            stack_node: vec![PerLane([DONE; LANES]); STACK_DEPTH],
+            stack_t0: vec![zero; STACK_DEPTH],
+            stack_t1: vec![zero; STACK_DEPTH],
+            prepared: [idle; LANES],
+            best: [None; LANES],
+            ray: [usize::MAX; LANES],
+        }
+    }
+
+    /// Pops lane `lane`'s top entry into its current node and interval.
+    #[inline(always)]
+    fn pop(&mut self, lane: usize) {
+        let k = self.stack_len.0[lane] as usize - 1;
+        self.stack_len.0[lane] = k as u32;
+        self.node.0[lane] = self.stack_node[k].0[lane];
+        self.t0.0[lane] = self.stack_t0[k].0[lane];
+        self.t1.0[lane] = self.stack_t1[k].0[lane];
+    }
+}
+
+impl KdTree {
+    super::isa::avx512_copy! {
+        /// Answers `rays[i]` for every `i` in `which` into `out[i]`, sixteen walks at a time in
+        /// the lanes of AVX-512 registers; with `ANY_HIT` each ray stops at its first hit, as
+        /// [`KdTree::first_hit`] does, otherwise the answer is [`KdTree::intersect`]'s.
+        pub(super) fn trace_wide<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
+            self.trace_wide_inline::<ANY_HIT>(rays, which, out)
+        }
+    }
+
+    /// [`KdTree::trace_wide`]'s body, inlined into that AVX-512 function so that the
+    /// intrinsics compile to single instructions.
+    #[inline(always)]
+    fn trace_wide_inline<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
+        let mut w = Walks::new();
+        let mut pending = which.iter().copied();
+        let mut active: u16 = 0;
+        for lane in 0..LANES {
+            if self.start_lane(&mut w, lane, rays, &mut pending, out) {
+                active |= 1 << lane;
+            }
+        }
+        // Lanes at a leaf whose triangles were asked for in the previous round.
+        let mut staged: u16 = 0;
+        while active != 0 {
+            // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
+            let leaf = unsafe { self.inner_round(&mut w, active) };
+            let arriving = leaf & !staged;
+            for lane in lanes_of(arriving) {
+                let node = self.nodes[w.node.0[lane] as usize];
+                prefetch_all(&self.leaf_triangles[node.triangle_range()]);
+            }
+            staged = arriving;
+            for lane in lanes_of(leaf & !arriving) {
+                self.leaf_lane::<ANY_HIT>(&mut w, lane);
+            }
+            for lane in lanes_of(active) {
+                if w.node.0[lane] == DONE {
+                    out[w.ray[lane]] = w.best[lane];
+                    if !self.start_lane(&mut w, lane, rays, &mut pending, out) {
+                        active &= !(1 << lane);
+                    }
+                } else {
+                    prefetch(&self.nodes[w.node.0[lane] as usize]);
+                }
+            }
+        }
+    }
+
+    /// One step of every active lane at an internal node, as `Walk::step_flat` takes it;
+    /// returns the active lanes at a leaf, which the round leaves alone.
+    ///
+    /// # Safety
+    /// The processor must have AVX-512 F (the caller is compiled with it).
+    #[inline(always)]
+    unsafe fn inner_round(&self, w: &mut Walks, active: u16) -> u16 {
+        unsafe {
+            let one = _mm512_set1_epi32(1);
+            let three = _mm512_set1_epi32(3);
+            let tail = _mm512_set1_epi32(self.empty_tail as i32);
+            let infinity = _mm512_set1_ps(f32::INFINITY);
+            let lane_ids = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+            // A node is two 32-bit words, the payload (split or first index) and the flags.
+            let words = self.nodes.as_ptr().cast::<i32>();
+            let node = _mm512_load_si512(w.node.0.as_ptr().cast());
+            let twice = _mm512_slli_epi32::<1>(node);
+            let payload = _mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), active, twice, words);
+            let flags =
+                _mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), active, _mm512_add_epi32(twice, one), words);
+            let axis = _mm512_and_si512(flags, three);
+            let leaf = _mm512_mask_cmpeq_epi32_mask(active, axis, three);
+            let inner = active & !leaf;
+            if inner == 0 {
+                return leaf;
+            }
+            // The ray's values on each lane's split axis.
+            let on_x = _mm512_cmpeq_epi32_mask(axis, _mm512_setzero_si512());
+            let on_y = _mm512_cmpeq_epi32_mask(axis, one);
+            let on_z = !(on_x | on_y);
+            // A macro rather than a closure: a closure is a function of its own, compiled
+            // without the caller's target features.
+            macro_rules! on_axis {
+                ($rows:expr) => {{
+                    let x = _mm512_load_ps($rows[0].0.as_ptr());
+                    let y = _mm512_load_ps($rows[1].0.as_ptr());
+                    let z = _mm512_load_ps($rows[2].0.as_ptr());
+                    _mm512_mask_blend_ps(on_x, _mm512_mask_blend_ps(on_y, z, y), x)
+                }};
+            }
+            let origin = on_axis!(w.origin);
+            let inv_dir = on_axis!(w.inv_dir);
+            let negative = (on_x & w.negative[0]) | (on_y & w.negative[1]) | (on_z & w.negative[2]);
+            let split = _mm512_castsi512_ps(payload);
+            let t_split = _mm512_mul_ps(_mm512_sub_ps(split, origin), inv_dir);
+            let magnitude = _mm512_abs_ps(t_split);
+            let pad =
+                _mm512_add_ps(_mm512_load_ps(w.pad.0.as_ptr()), _mm512_mul_ps(_mm512_set1_ps(SPLIT_ERROR), magnitude));
+            let mut near = _mm512_sub_ps(t_split, pad);
+            let mut far = _mm512_add_ps(t_split, pad);
+            let t0 = _mm512_load_ps(w.t0.0.as_ptr());
+            let t1 = _mm512_load_ps(w.t1.0.as_ptr());
+            let mut needs_first = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(far, t0);
+            let mut needs_second = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(near, t1);
+            let unsplit = inner & !_mm512_cmp_ps_mask::<_CMP_LT_OQ>(magnitude, infinity);
+            if unsplit != 0 {
+                let mut axes = PerLane([0u32; LANES]);
+                let mut splits = PerLane([0f32; LANES]);
+                _mm512_store_si512(axes.0.as_mut_ptr().cast(), axis);
+                _mm512_store_ps(splits.0.as_mut_ptr(), split);
+                let (first, second) = unsplit_choice(w, unsplit, &axes.0, &splits.0);
+                needs_first = (needs_first & !unsplit) | first;
+                needs_second = (needs_second & !unsplit) | second;
+                near = _mm512_mask_blend_ps(unsplit, near, _mm512_set1_ps(f32::NEG_INFINITY));
+                far = _mm512_mask_blend_ps(unsplit, far, infinity);
+            }
+            // A node that starts beyond the closest hit needs nothing (a stale stack entry).
+            let alive = inner & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t0, _mm512_load_ps(w.best_t.0.as_ptr()));
+            needs_first &= alive;
+            needs_second &= alive;
+            let both = needs_first & needs_second;
+            let left = _mm512_add_epi32(node, one);
+            let right = _mm512_srli_epi32::<2>(flags);
+            let first = _mm512_mask_blend_epi32(negative, left, right);
+            let second = _mm512_mask_blend_epi32(negative, right, left);
+            // Push the far child where both are needed and it is stored.
+            let push = both & _mm512_cmplt_epu32_mask(second, tail);
+            let stack_len = _mm512_load_si512(w.stack_len.0.as_ptr().cast());
+            let slot = _mm512_add_epi32(_mm512_slli_epi32::<4>(stack_len), lane_ids);
+            let stack_node = w.stack_node.as_mut_ptr().cast::<i32>();
+            let stack_t0 = w.stack_t0.as_mut_ptr().cast::<f32>();
+            let stack_t1 = w.stack_t1.as_mut_ptr().cast::<f32>();
+            _mm512_mask_i32scatter_epi32::<4>(stack_node, push, slot, second);
+            _mm512_mask_i32scatter_ps::<4>(stack_t0, push, slot, _mm512_max_ps(t0, near));
+            _mm512_mask_i32scatter_ps::<4>(stack_t1, push, slot, t1);
+            let stack_len = _mm512_mask_add_epi32(stack_len, push, stack_len, one);
+            // Go on to the nearer needed child, or pop where no child is needed.
+            let next = _mm512_mask_blend_epi32(needs_first, second, first);
+            let goes_on = (needs_first | needs_second) & _mm512_cmplt_epu32_mask(next, tail);
+            let pops = inner & !goes_on;
+            let t1_next = _mm512_mask_blend_ps(both, t1, _mm512_min_ps(t1, far));
+            let stack_len = _mm512_mask_sub_epi32(stack_len, pops, stack_len, one);
+            let top = _mm512_add_epi32(_mm512_slli_epi32::<4>(stack_len), lane_ids);
+            let node_next = _mm512_mask_i32gather_epi32::<4>(next, pops, top, stack_node.cast_const());
+            let t0_next = _mm512_mask_i32gather_ps::<4>(t0, pops, top, stack_t0.cast_const());
+            let t1_next = _mm512_mask_i32gather_ps::<4>(t1_next, pops, top, stack_t1.cast_const());
+            _mm512_store_si512(w.node.0.as_mut_ptr().cast(), _mm512_mask_blend_epi32(inner, node, node_next));
+            _mm512_store_ps(w.t0.0.as_mut_ptr(), _mm512_mask_blend_ps(inner, t0, t0_next));
+            _mm512_store_ps(w.t1.0.as_mut_ptr(), _mm512_mask_blend_ps(inner, t1, t1_next));
+            _mm512_store_si512(w.stack_len.0.as_mut_ptr().cast(), stack_len);
+            leaf
+        }
+    }
+
+    /// Tests lane `lane`'s leaf, as `Walk::step_flat` does, and pops its next node.
+    #[inline(always)]
+    fn leaf_lane<const ANY_HIT: bool>(&self, w: &mut Walks, lane: usize) {
+        let node = self.nodes[w.node.0[lane] as usize];
+        // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
+        let leaf = if w.t0.0[lane] <= w.best_t.0[lane] { &self.leaf_triangles[node.triangle_range()] } else { &[] };
+        for triangle in leaf {
+            let Some(h) = w.prepared[lane].intersect_lanes(&triangle.lanes, w.tmin.0[lane], w.best_t.0[lane]) else {
+                continue;
+            };
+            let hit = Hit { triangle: triangle.index, t: h.t, u: h.u, v: h.v };
+            if ANY_HIT {
+                w.best[lane] = Some(hit);
+                // The pop below then reaches the bottom entry: the walk is over.
+                w.stack_len.0[lane] = 1;
+                break;
+            }
+            if Hit::beats(h.t, hit.triangle, &w.best[lane]) {
+                w.best_t.0[lane] = h.t;
+                w.best[lane] = Some(hit);
+            }
+        }
+        w.pop(lane);
+    }
+
+    /// Gives `lane` the next pending ray that enters the root box, answering the rays before
+    /// it that miss; false when none is left.
+    #[inline(always)]
+    fn start_lane(
+        &self,
+        w: &mut Walks,
+        lane: usize,
+        rays: &[Ray],
+        pending: &mut impl Iterator<Item = usize>,
+        out: &mut [Option<Hit>],
+    ) -> bool {
+        for i in pending {
+            let ray = &rays[i];
+            // The checks and the clip of `Walk::restart`.
+            let tr = TraversalRay::new(ray, self.scene_scale);
+            let Some((t0, t1)) = ray.is_valid().then(|| tr.clip(&self.root_box, ray.tmin, ray.tmax)).flatten() else {
+                out[i] = None;
+                continue;
+            };
+            let bit = 1u16 << lane;
+            for a in 0..3 {
+                w.origin[a].0[lane] = ray.origin[a];
+                w.direction[a].0[lane] = ray.direction[a];
+                w.inv_dir[a].0[lane] = tr.inv_dir[a];
+                w.negative[a] = if ray.direction[a] < 0.0 { w.negative[a] | bit } else { w.negative[a] & !bit };
+            }
+            w.pad.0[lane] = tr.pad;
+            w.tmin.0[lane] = ray.tmin;
+            w.best_t.0[lane] = ray.tmax;
+            (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
+            w.node.0[lane] = 0;
+            w.stack_len.0[lane] = 1;
+            w.prepared[lane] = PreparedRay::new(ray);
+            w.best[lane] = None;
+            w.ray[lane] = i;
+            return true;
+        }
+        false
+    }
+}
+
+/// The lanes set in `mask`, lowest first.
+#[inline(always)]
+fn lanes_of(mut mask: u16) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let lane = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            lane
+        })
+    })
+}
+
+/// `Walk::unsplit_choice` for the lanes of `unsplit`, whose split distance is not finite:
+/// the lanes that need the first child and those that need the second.
+#[cold]
+fn unsplit_choice(w: &Walks, unsplit: u16, axes: &[u32; LANES], splits: &[f32; LANES]) -> (u16, u16) {
+    let (mut first, mut second) = (0u16, 0u16);
+    for lane in lanes_of(unsplit) {
+        let a = axes[lane] as usize;
+        let (origin, direction, split) = (w.origin[a].0[lane], w.direction[a].0[lane], splits[lane]);
+        let bit = 1u16 << lane;
+        if direction == 0.0 && origin != split {
+            // Parallel to the plane: only the origin's side can be hit.
+            let left_is_first = w.negative[a] & bit == 0;
+            if (origin < split) == left_is_first { first |= bit } else { second |= bit }
+        } else {
+            // In the plane, or so nearly parallel that the distance overflowed: both.
+            (first, second) = (first | bit, second | bit);
+        }
+    }
+    (first, second)
+}
