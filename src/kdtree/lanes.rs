@@ -72,15 +72,20 @@ pub(super) trait LaneMask:
     /// The indices of the set lanes, lowest first.
     #[inline(always)]
     fn set_lanes(self) -> impl Iterator<Item = usize> {
-        let mut bits = self.bits();
-        std::iter::from_fn(move || {
-            (bits != 0).then(|| {
-                let lane = bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                lane
-            })
-        })
+        set_bits(self.bits())
     }
+}
+
+/// The indices of the set bits of `bits`, lowest first.
+#[inline(always)]
+pub(super) fn set_bits(mut bits: u32) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (bits != 0).then(|| {
+            let lane = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            lane
+        })
+    })
 }
 
 impl Lanes<4> for Vec4 {

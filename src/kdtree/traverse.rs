@@ -10,7 +10,7 @@
 //! for rays that pass within an ulp of a split. Direction components of ±0 are handled by
 //! looking at the origin's side of the plane.
 
-use super::{KdTree, MAX_LEVELS, Node, isa};
+use super::{KdTree, LeafTriangle, MAX_LEVELS, Node, isa};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 use std::mem::MaybeUninit;
 
@@ -84,6 +84,18 @@ impl TraversalRay {
             inv_dir: inv_dir.to_array(),
             pad: TRIANGLE_ERROR * scale / ray.direction.abs().max_element(),
         }
+    }
+
+    /// The constants of `ray` and its parameter range inside the root box; `None` when the ray
+    /// is invalid or misses that box (the query then answers no hit without a walk).
+    #[inline(always)]
+    pub(super) fn entering(tree: &KdTree, ray: &Ray) -> Option<(TraversalRay, f32, f32)> {
+        if !ray.is_valid() {
+            return None;
+        }
+        let tr = TraversalRay::new(ray, tree.scene_scale);
+        let (t0, t1) = tr.clip(&tree.root_box, ray.tmin, ray.tmax)?;
+        Some((tr, t0, t1))
     }
 
     /// Error bound for a split distance `t`.
@@ -251,11 +263,7 @@ impl Walk {
     /// again, so they stay); false when the ray is invalid or misses the root box.
     #[inline(always)]
     pub(super) fn restart(&mut self, tree: &KdTree, ray: &Ray) -> bool {
-        if !ray.is_valid() {
-            return false;
-        }
-        let tr = TraversalRay::new(ray, tree.scene_scale);
-        let Some((t0, t1)) = tr.clip(&tree.root_box, ray.tmin, ray.tmax) else {
+        let Some((tr, t0, t1)) = TraversalRay::entering(tree, ray) else {
             return false;
         };
         let d = ray.direction;
@@ -283,18 +291,8 @@ impl Walk {
             let leaf = &tree.leaf_triangles[node.triangle_range()];
             rec.visit(self.node);
             rec.tests(leaf.len() as u32);
-            for triangle in leaf {
-                if let Some(h) = self.prepared.intersect_lanes(&triangle.lanes, self.tmin, self.best_t) {
-                    let tri = triangle.index;
-                    if ANY_HIT {
-                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
-                        return false;
-                    }
-                    if Hit::beats(h.t, tri, &self.best) {
-                        self.best_t = h.t;
-                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
-                    }
-                }
+            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best) {
+                return false;
             }
         }
         // Next node: skip every pending node that starts beyond the closest hit.
@@ -335,15 +333,17 @@ impl Walk {
                 self.t1 = self.t1.min(t_split + pad);
                 first
             }
-        } else if tr.direction[axis] == 0.0 && tr.origin[axis] != split {
-            // Parallel to the plane: only the origin's side can be hit.
-            if tr.origin[axis] < split { left } else { right }
         } else {
-            // In the plane, or so nearly parallel that the distance overflowed: both.
-            if second < tail {
-                self.push(second, self.t0, self.t1);
+            match unsplit_sides(tr.origin[axis], tr.direction[axis], split) {
+                (true, true) => {
+                    if second < tail {
+                        self.push(second, self.t0, self.t1);
+                    }
+                    first
+                }
+                (true, false) => left,
+                _ => right,
             }
-            first
         };
         (next < tail).then_some(next)
     }
@@ -391,18 +391,8 @@ impl Walk {
                 return true;
             }
             self.leaf_stage = 0;
-            for triangle in leaf {
-                if let Some(h) = self.prepared.intersect_lanes(&triangle.lanes, self.tmin, self.best_t) {
-                    let tri = triangle.index;
-                    if ANY_HIT {
-                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
-                        return false;
-                    }
-                    if Hit::beats(h.t, tri, &self.best) {
-                        self.best_t = h.t;
-                        self.best = Some(Hit { triangle: tri, t: h.t, u: h.u, v: h.v });
-                    }
-                }
+            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best) {
+                return false;
             }
             self.stack_len -= 1;
             // SAFETY: a walk that goes on has not popped its bottom entry, so the entries below
@@ -426,7 +416,9 @@ impl Walk {
             // The single-ray loop's `far < t0` and `near > t1` negated (nothing here is NaN).
             (far >= t0, near <= t1, near, far)
         } else {
-            self.unsplit_choice(axis, split, first == left)
+            let (left_side, right_side) = unsplit_sides(tr.origin[axis], tr.direction[axis], split);
+            let (first_side, second_side) = if negative { (right_side, left_side) } else { (left_side, right_side) };
+            (first_side, second_side, f32::NEG_INFINITY, f32::INFINITY)
         };
         // A node that starts beyond the closest hit needs nothing (a stale stack entry).
         let alive = t0 <= self.best_t;
@@ -450,21 +442,43 @@ impl Walk {
         self.stack_len -= (!goes_on) as usize;
         self.node != DONE
     }
+}
 
-    /// [`Walk::step_flat`]'s choice when the split distance is not finite, as the single-ray
-    /// loop makes it: the origin's side alone for a ray parallel to the plane, both children
-    /// (the far one with the whole interval) for a ray in it. Returns whether the first and
-    /// the second child are needed, and the bounds of the split distance.
-    #[cold]
-    fn unsplit_choice(&self, axis: usize, split: f32, left_is_first: bool) -> (bool, bool, f32, f32) {
-        let tr = &self.tr;
-        if tr.direction[axis] == 0.0 && tr.origin[axis] != split {
-            let first_side = (tr.origin[axis] < split) == left_is_first;
-            (first_side, !first_side, f32::NEG_INFINITY, f32::INFINITY)
-        } else {
-            (true, true, f32::NEG_INFINITY, f32::INFINITY)
+/// Tests `ray` against the triangles of a leaf, in order, for hits with `tmin <= t <= best_t`:
+/// the closest goes to `best` and `best_t` (ties to the lowest index). With `ANY_HIT` the first
+/// hit goes to `best` and the answer is true: the walk is over. Every walk (single ray,
+/// interleaved, lanes) tests its leaves here.
+#[inline(always)]
+pub(super) fn test_leaf<const ANY_HIT: bool>(
+    ray: &PreparedRay,
+    leaf: &[LeafTriangle],
+    tmin: f32,
+    best_t: &mut f32,
+    best: &mut Option<Hit>,
+) -> bool {
+    for triangle in leaf {
+        let Some(h) = ray.intersect_lanes(&triangle.lanes, tmin, *best_t) else {
+            continue;
+        };
+        let hit = Hit { triangle: triangle.index, t: h.t, u: h.u, v: h.v };
+        if ANY_HIT {
+            *best = Some(hit);
+            return true;
+        }
+        if Hit::beats(h.t, hit.triangle, best) {
+            *best_t = h.t;
+            *best = Some(hit);
         }
     }
+    false
+}
+
+/// The children needed, as `(left, right)`, by a ray whose distance to the split plane is not
+/// finite: the origin's side alone for a ray parallel to the plane, both for a ray in it (or so
+/// nearly parallel that the distance overflowed). Every walk makes this choice here.
+#[inline(always)]
+pub(super) fn unsplit_sides(origin: f32, direction: f32, split: f32) -> (bool, bool) {
+    if direction == 0.0 && origin != split { (origin < split, origin > split) } else { (true, true) }
 }
 
 /// Asks for every cache line of `items` ahead of their use.

@@ -19,7 +19,8 @@
 //! and 0.95, Sponza's 0.95 and 0.79.
 
 use super::KdTree;
-use super::traverse::{DONE, SPLIT_ERROR, TraversalRay, prefetch, prefetch_all};
+use super::lanes::set_bits;
+use super::traverse::{DONE, SPLIT_ERROR, TraversalRay, prefetch, prefetch_all, test_leaf, unsplit_sides};
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
@@ -122,15 +123,15 @@ impl KdTree {
             // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
             let leaf = unsafe { self.inner_round(&mut w, active) };
             let arriving = leaf & !staged;
-            for lane in lanes_of(arriving) {
+            for lane in set_bits(arriving as u32) {
                 let node = self.nodes[w.node.0[lane] as usize];
                 prefetch_all(&self.leaf_triangles[node.triangle_range()]);
             }
             staged = arriving;
-            for lane in lanes_of(leaf & !arriving) {
+            for lane in set_bits((leaf & !arriving) as u32) {
                 self.leaf_lane::<ANY_HIT>(&mut w, lane);
             }
-            for lane in lanes_of(active) {
+            for lane in set_bits(active as u32) {
                 if w.node.0[lane] == DONE {
                     out[w.ray[lane]] = w.best[lane];
                     if !self.start_lane(&mut w, lane, rays, &mut pending, out) {
@@ -253,21 +254,10 @@ impl KdTree {
         let node = self.nodes[w.node.0[lane] as usize];
         // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
         let leaf = if w.t0.0[lane] <= w.best_t.0[lane] { &self.leaf_triangles[node.triangle_range()] } else { &[] };
-        for triangle in leaf {
-            let Some(h) = w.prepared[lane].intersect_lanes(&triangle.lanes, w.tmin.0[lane], w.best_t.0[lane]) else {
-                continue;
-            };
-            let hit = Hit { triangle: triangle.index, t: h.t, u: h.u, v: h.v };
-            if ANY_HIT {
-                w.best[lane] = Some(hit);
-                // The pop below then reaches the bottom entry: the walk is over.
-                w.stack_len.0[lane] = 1;
-                break;
-            }
-            if Hit::beats(h.t, hit.triangle, &w.best[lane]) {
-                w.best_t.0[lane] = h.t;
-                w.best[lane] = Some(hit);
-            }
+        let (best_t, best) = (&mut w.best_t.0[lane], &mut w.best[lane]);
+        if test_leaf::<ANY_HIT>(&w.prepared[lane], leaf, w.tmin.0[lane], best_t, best) {
+            // The pop below then reaches the bottom entry: the walk is over.
+            w.stack_len.0[lane] = 1;
         }
         w.pop(lane);
     }
@@ -285,9 +275,7 @@ impl KdTree {
     ) -> bool {
         for i in pending {
             let ray = &rays[i];
-            // The checks and the clip of `Walk::restart`.
-            let tr = TraversalRay::new(ray, self.scene_scale);
-            let Some((t0, t1)) = ray.is_valid().then(|| tr.clip(&self.root_box, ray.tmin, ray.tmax)).flatten() else {
+            let Some((tr, t0, t1)) = TraversalRay::entering(self, ray) else {
                 out[i] = None;
                 continue;
             };
@@ -313,35 +301,19 @@ impl KdTree {
     }
 }
 
-/// The lanes set in `mask`, lowest first.
-#[inline(always)]
-fn lanes_of(mut mask: u16) -> impl Iterator<Item = usize> {
-    std::iter::from_fn(move || {
-        (mask != 0).then(|| {
-            let lane = mask.trailing_zeros() as usize;
-            mask &= mask - 1;
-            lane
-        })
-    })
-}
-
-/// `Walk::unsplit_choice` for the lanes of `unsplit`, whose split distance is not finite:
-/// the lanes that need the first child and those that need the second.
+/// The lanes of `unsplit`, whose split distance is not finite, that need the first child and
+/// those that need the second, from the single-ray choice (`unsplit_sides`).
 #[cold]
 fn unsplit_choice(w: &Walks, unsplit: u16, axes: &[u32; LANES], splits: &[f32; LANES]) -> (u16, u16) {
     let (mut first, mut second) = (0u16, 0u16);
-    for lane in lanes_of(unsplit) {
+    for lane in set_bits(unsplit as u32) {
         let a = axes[lane] as usize;
-        let (origin, direction, split) = (w.origin[a].0[lane], w.direction[a].0[lane], splits[lane]);
+        let (left, right) = unsplit_sides(w.origin[a].0[lane], w.direction[a].0[lane], splits[lane]);
         let bit = 1u16 << lane;
-        if direction == 0.0 && origin != split {
-            // Parallel to the plane: only the origin's side can be hit.
-            let left_is_first = w.negative[a] & bit == 0;
-            if (origin < split) == left_is_first { first |= bit } else { second |= bit }
-        } else {
-            // In the plane, or so nearly parallel that the distance overflowed: both.
-            (first, second) = (first | bit, second | bit);
-        }
+        let left_is_first = w.negative[a] & bit == 0;
+        let (needs_first, needs_second) = if left_is_first { (left, right) } else { (right, left) };
+        first |= if needs_first { bit } else { 0 };
+        second |= if needs_second { bit } else { 0 };
     }
     (first, second)
 }
