@@ -11,7 +11,7 @@
 //! bit-identical.
 //!
 //! The batch's AVX-512 copy runs its scattered rays in the lanes of AVX-512 registers instead
-//! (`wide_walk.rs`), sixteen walks at once with the same decisions.
+//! (`wide_walk.rs`), two sets of sixteen walks, with the same decisions.
 //!
 //! Interleaving is not always faster: when the walks stay in the cache its own work shows. A
 //! large batch therefore times both ways on its own rays and keeps the faster
@@ -119,7 +119,7 @@ const TIMED_MIN_RAYS: usize = 64;
 /// timing both on the batch's own rays. Interleaving hides the cache misses of rays whose
 /// nodes are not in the cache and the mispredicted branches of long walks, but costs work of
 /// its own: on this project's machine (one thread, the AVX-512 lanes of `wide_walk.rs`) it was
-/// 2.22x faster than one ray at a time on the dragon's diffuse rays and 0.93x as fast on
+/// 2.50x faster than one ray at a time on the dragon's diffuse rays and 0.94x as fast on
 /// Sponza's diffuse rays, whose short walks stay in the cache (the scalar walks in turn: 1.81x
 /// and 0.85x), and which side a batch falls on depends on the machine as much as on the scene. Both ways give the same
 /// answers, bit for bit, so the choice changes only the speed.

@@ -10,13 +10,20 @@
 //! that reaches a leaf asks for its triangles in that round and tests them in the next, so that
 //! the load overlaps with the other lanes' steps. A lane whose walk ends takes the next ray.
 //!
+//! Two such sets of sixteen walks take rounds in turn. At the end of its round a set asks for
+//! the node each of its lanes goes to next, and the other set's round gives those loads time to
+//! arrive before the gather; with one set the gather came right after the requests. One thread,
+//! 300,000 rays, two sets against one: the dragon's diffuse and random rays 0.82-0.88 and
+//! 0.87-0.91 of the time, the others within noise (0.95-1.03); three and four sets were no
+//! faster than two.
+//!
 //! Each lane makes exactly the decisions of `Walk::step_flat` (the same IEEE
 //! operations on the same numbers, with no fused multiply-add and `MINPS`/`MAXPS` only where no
 //! operand can be NaN), so the answers are those of the single-ray queries, bit for bit.
 //!
-//! One thread, 300,000 rays, against the interleaved scalar walks: the bunny's diffuse and
-//! random rays 0.71 and 0.78 of the time, the dragon's 0.82 and 0.86, the conference room's 0.74
-//! and 0.95, Sponza's 0.95 and 0.79.
+//! One thread, 300,000 rays, one set against the interleaved scalar walks: the bunny's diffuse
+//! and random rays 0.71 and 0.78 of the time, the dragon's 0.82 and 0.86, the conference room's
+//! 0.74 and 0.95, Sponza's 0.95 and 0.79.
 
 use super::KdTree;
 use super::lanes::set_bits;
@@ -24,8 +31,10 @@ use super::traverse::{DONE, SPLIT_ERROR, TraversalRay, prefetch, prefetch_all, t
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
-/// Lanes, so walks in flight.
+/// Lanes of one set of walks.
 const LANES: usize = 16;
+/// Sets of walks taking rounds in turn, so `SETS * LANES` walks in flight.
+const SETS: usize = 2;
 /// Stack entries per lane: one push per level, plus the bottom entry.
 const STACK_DEPTH: usize = super::MAX_LEVELS as usize + 2;
 
@@ -37,6 +46,10 @@ struct PerLane<T: Copy>([T; LANES]);
 /// The walks of the sixteen lanes, structure of arrays: the vector part loads and stores whole
 /// rows, the scalar part (leaves, new rays) reads and writes single lanes.
 struct Walks {
+    /// The lanes with a walk.
+    active: u16,
+    /// The lanes at a leaf whose triangles were asked for in the previous round.
+    staged: u16,
     node: PerLane<u32>,
     t0: PerLane<f32>,
     t1: PerLane<f32>,
@@ -64,6 +77,8 @@ impl Walks {
         let zero = PerLane([0.0f32; LANES]);
         let idle = PreparedRay::new(&Ray::new(Vec3::ZERO, Vec3::X));
         Walks {
+            active: 0,
+            staged: 0,
             node: PerLane([DONE; LANES]),
             t0: zero,
             t1: zero,
@@ -97,7 +112,7 @@ impl Walks {
 
 impl KdTree {
     super::isa::avx512_copy! {
-        /// Answers `rays[i]` for every `i` in `which` into `out[i]`, sixteen walks at a time in
+        /// Answers `rays[i]` for every `i` in `which` into `out[i]`, two sets of sixteen walks in
         /// the lanes of AVX-512 registers; with `ANY_HIT` each ray stops at its first hit, as
         /// [`KdTree::first_hit`] does, otherwise the answer is [`KdTree::intersect`]'s.
         pub(super) fn trace_wide<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
@@ -109,37 +124,55 @@ impl KdTree {
     /// intrinsics compile to single instructions.
     #[inline(always)]
     fn trace_wide_inline<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
-        let mut w = Walks::new();
+        let mut sets: [Walks; SETS] = std::array::from_fn(|_| Walks::new());
         let mut pending = which.iter().copied();
-        let mut active: u16 = 0;
-        for lane in 0..LANES {
-            if self.start_lane(&mut w, lane, rays, &mut pending, out) {
-                active |= 1 << lane;
+        for w in &mut sets {
+            for lane in 0..LANES {
+                if self.start_lane(w, lane, rays, &mut pending, out) {
+                    w.active |= 1 << lane;
+                }
             }
         }
-        // Lanes at a leaf whose triangles were asked for in the previous round.
-        let mut staged: u16 = 0;
-        while active != 0 {
-            // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
-            let leaf = unsafe { self.inner_round(&mut w, active) };
-            let arriving = leaf & !staged;
-            for lane in set_bits(arriving as u32) {
-                let node = self.nodes[w.node.0[lane] as usize];
-                prefetch_all(&self.leaf_triangles[node.triangle_range()]);
-            }
-            staged = arriving;
-            for lane in set_bits((leaf & !arriving) as u32) {
-                self.leaf_lane::<ANY_HIT>(&mut w, lane);
-            }
-            for lane in set_bits(active as u32) {
-                if w.node.0[lane] == DONE {
-                    out[w.ray[lane]] = w.best[lane];
-                    if !self.start_lane(&mut w, lane, rays, &mut pending, out) {
-                        active &= !(1 << lane);
-                    }
-                } else {
-                    prefetch(&self.nodes[w.node.0[lane] as usize]);
+        while sets.iter().any(|w| w.active != 0) {
+            for w in &mut sets {
+                if w.active != 0 {
+                    self.round::<ANY_HIT>(w, rays, &mut pending, out);
                 }
+            }
+        }
+    }
+
+    /// One round of the set `w`: a step of its lanes at internal nodes, the leaves of its lanes
+    /// whose triangles were asked for in its previous round, new rays for the lanes whose walk
+    /// ended, and a request for the node of every other lane, which the other set's round gives
+    /// time to arrive (see the module documentation).
+    #[inline(always)]
+    fn round<const ANY_HIT: bool>(
+        &self,
+        w: &mut Walks,
+        rays: &[Ray],
+        pending: &mut impl Iterator<Item = usize>,
+        out: &mut [Option<Hit>],
+    ) {
+        // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
+        let leaf = unsafe { self.inner_round(w, w.active) };
+        let arriving = leaf & !w.staged;
+        for lane in set_bits(arriving as u32) {
+            let node = self.nodes[w.node.0[lane] as usize];
+            prefetch_all(&self.leaf_triangles[node.triangle_range()]);
+        }
+        for lane in set_bits((leaf & !arriving) as u32) {
+            self.leaf_lane::<ANY_HIT>(w, lane);
+        }
+        w.staged = arriving;
+        for lane in set_bits(w.active as u32) {
+            if w.node.0[lane] == DONE {
+                out[w.ray[lane]] = w.best[lane];
+                if !self.start_lane(w, lane, rays, pending, out) {
+                    w.active &= !(1 << lane);
+                }
+            } else {
+                prefetch(&self.nodes[w.node.0[lane] as usize]);
             }
         }
     }
