@@ -323,6 +323,15 @@ impl PreparedRay {
         PreparedRay { origin: ray.origin, direction: d, kx, ky, kz, sx, sy, sz }
     }
 
+    /// A prepared ray from parts computed elsewhere: the batch's sixteen-lane set-up computes
+    /// the permutation and shear of [`PreparedRay::new`] for sixteen rays at once, with the same
+    /// operations, and must pass what `new` would compute for `origin` and `direction`.
+    #[inline(always)]
+    pub(crate) fn from_parts(origin: Vec3, direction: Vec3, [kx, ky, kz]: [usize; 3], [sx, sy, sz]: [f32; 3]) -> Self {
+        debug_assert_eq!([kx, ky, kz], axis_permutation(direction));
+        PreparedRay { origin, direction, kx, ky, kz, sx, sy, sz }
+    }
+
     /// The axis permutation `(kx, ky, kz)`: `kz` is the direction's dominant axis.
     #[inline]
     pub fn permutation(&self) -> [usize; 3] {

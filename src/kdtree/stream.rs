@@ -118,10 +118,12 @@ const TIMED_MIN_RAYS: usize = 64;
 /// Chooses, for the runs of one batch query, the faster way to trace scattered rays, by
 /// timing both on the batch's own rays. Interleaving hides the cache misses of rays whose
 /// nodes are not in the cache and the mispredicted branches of long walks, but costs work of
-/// its own: on this project's machine (one thread, the AVX-512 lanes of `wide_walk.rs`) it was
-/// 2.50x faster than one ray at a time on the dragon's diffuse rays and 0.94x as fast on
-/// Sponza's diffuse rays, whose short walks stay in the cache (the scalar walks in turn: 1.81x
-/// and 0.85x), and which side a batch falls on depends on the machine as much as on the scene. Both ways give the same
+/// its own: on this project's machine (one thread) the scalar walks in turn were 1.81x faster
+/// than one ray at a time on the dragon's diffuse rays and 0.85x as fast on Sponza's diffuse
+/// rays, whose short walks stay in the cache; the AVX-512 lanes of `wide_walk.rs` were 0.94x
+/// as fast there until they set up their rays sixteen at a time (now 1.20x-2.50x faster on
+/// every scattered kind measured), and which side a batch falls on depends on the machine as
+/// much as on the scene. Both ways give the same
 /// answers, bit for bit, so the choice changes only the speed.
 #[derive(Debug, Default)]
 pub(crate) struct ScatteredChooser {

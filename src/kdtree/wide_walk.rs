@@ -17,9 +17,18 @@
 //! 0.87-0.91 of the time, the others within noise (0.95-1.03); three and four sets were no
 //! faster than two.
 //!
-//! Each lane makes exactly the decisions of `Walk::step_flat` (the same IEEE
-//! operations on the same numbers, with no fused multiply-add and `MINPS`/`MAXPS` only where no
-//! operand can be NaN), so the answers are those of the single-ray queries, bit for bit.
+//! New rays are set up sixteen at a time in the lanes too (`KdTree::set_up_lanes`): the
+//! reciprocals, the distance pad, the clip to the root box and the triangle test's permutation
+//! and shear, which one ray at a time cost 15-23 ns, about a fifth of a short walk. One thread,
+//! 300,000 rays, against the set-up one ray at a time: Sponza's diffuse and random rays 0.61
+//! and 0.91 of the time, the conference room's 0.92 and 0.92, the bunny's 0.97 and 0.91, the
+//! dragon's 1.02 and 0.96.
+//!
+//! Each lane makes exactly the decisions of `Walk::step_flat` and starts from exactly the
+//! set-up of `TraversalRay::entering` and `PreparedRay::new` (the same IEEE operations on the
+//! same numbers, with no fused multiply-add, and `MINPS`/`MAXPS` only where no operand can be
+//! NaN or with the one that can be NaN first, so that the other comes out as with `f32::max`),
+//! so the answers are those of the single-ray queries, bit for bit.
 //!
 //! One thread, 300,000 rays, one set against the interleaved scalar walks: the bunny's diffuse
 //! and random rays 0.71 and 0.78 of the time, the dragon's 0.82 and 0.86, the conference room's
@@ -27,7 +36,9 @@
 
 use super::KdTree;
 use super::lanes::set_bits;
-use super::traverse::{DONE, SPLIT_ERROR, TraversalRay, prefetch, prefetch_all, test_leaf, unsplit_sides};
+use super::traverse::{
+    DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch, prefetch_all, test_leaf, unsplit_sides,
+};
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
@@ -125,7 +136,7 @@ impl KdTree {
     #[inline(always)]
     fn trace_wide_inline<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
         let mut sets: [Walks; SETS] = std::array::from_fn(|_| Walks::new());
-        let mut pending = which.iter().copied();
+        let mut pending = Arrivals::new(which);
         for w in &mut sets {
             for lane in 0..LANES {
                 if self.start_lane(w, lane, rays, &mut pending, out) {
@@ -147,13 +158,7 @@ impl KdTree {
     /// ended, and a request for the node of every other lane, which the other set's round gives
     /// time to arrive (see the module documentation).
     #[inline(always)]
-    fn round<const ANY_HIT: bool>(
-        &self,
-        w: &mut Walks,
-        rays: &[Ray],
-        pending: &mut impl Iterator<Item = usize>,
-        out: &mut [Option<Hit>],
-    ) {
+    fn round<const ANY_HIT: bool>(&self, w: &mut Walks, rays: &[Ray], pending: &mut Arrivals, out: &mut [Option<Hit>]) {
         // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
         let leaf = unsafe { self.inner_round(w, w.active) };
         let arriving = leaf & !w.staged;
@@ -303,34 +308,254 @@ impl KdTree {
         w: &mut Walks,
         lane: usize,
         rays: &[Ray],
-        pending: &mut impl Iterator<Item = usize>,
+        pending: &mut Arrivals,
         out: &mut [Option<Hit>],
     ) -> bool {
-        for i in pending {
+        loop {
+            if pending.next == pending.len && !self.set_up_next(pending, rays) {
+                return false;
+            }
+            let k = pending.next;
+            pending.next += 1;
+            let (i, bit) = (pending.ray[k], 1u16 << k);
             let ray = &rays[i];
-            let Some((tr, t0, t1)) = TraversalRay::entering(self, ray) else {
+            if pending.by_ray & bit != 0 {
+                let Some((tr, t0, t1)) = TraversalRay::entering(self, ray) else {
+                    out[i] = None;
+                    continue;
+                };
+                place(w, lane, i, ray, tr.inv_dir, tr.pad, (t0, t1), PreparedRay::new(ray));
+            } else if pending.enters & bit != 0 {
+                let a = pending;
+                let inv_dir = [a.inv_dir[0].0[k], a.inv_dir[1].0[k], a.inv_dir[2].0[k]];
+                let axes = [a.axes[0].0[k] as usize, a.axes[1].0[k] as usize, a.axes[2].0[k] as usize];
+                let shear = [a.shear[0].0[k], a.shear[1].0[k], a.shear[2].0[k]];
+                let prepared = PreparedRay::from_parts(ray.origin, ray.direction, axes, shear);
+                place(w, lane, i, ray, inv_dir, a.pad.0[k], (a.t0.0[k], a.t1.0[k]), prepared);
+            } else {
                 out[i] = None;
                 continue;
-            };
-            let bit = 1u16 << lane;
-            for a in 0..3 {
-                w.origin[a].0[lane] = ray.origin[a];
-                w.direction[a].0[lane] = ray.direction[a];
-                w.inv_dir[a].0[lane] = tr.inv_dir[a];
-                w.negative[a] = if ray.direction[a] < 0.0 { w.negative[a] | bit } else { w.negative[a] & !bit };
             }
-            w.pad.0[lane] = tr.pad;
-            w.tmin.0[lane] = ray.tmin;
-            w.best_t.0[lane] = ray.tmax;
-            (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
-            w.node.0[lane] = 0;
-            w.stack_len.0[lane] = 1;
-            w.prepared[lane] = PreparedRay::new(ray);
-            w.best[lane] = None;
-            w.ray[lane] = i;
             return true;
         }
-        false
+    }
+
+    /// Takes up to sixteen more pending rays and computes their set-up in the lanes; false
+    /// when none is left.
+    #[inline(always)]
+    fn set_up_next(&self, a: &mut Arrivals, rays: &[Ray]) -> bool {
+        a.len = 0;
+        a.next = 0;
+        while a.len < LANES && a.taken < a.which.len() {
+            a.ray[a.len] = a.which[a.taken];
+            a.len += 1;
+            a.taken += 1;
+        }
+        if a.len == 0 {
+            return false;
+        }
+        // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
+        unsafe { self.set_up_lanes(a, rays) };
+        true
+    }
+
+    /// What `TraversalRay::entering` and `PreparedRay::new` compute, for the rays of `a` in the
+    /// lanes at once, with the same operations on the same numbers: for scattered rays that
+    /// set-up was about a fifth of a short walk (15-23 ns per ray on its own, one at a time).
+    /// Lanes whose ray takes those functions' rarer branches (an invalid ray, a direction with
+    /// a zero component, a reciprocal that overflowed, an empty tree) are marked `by_ray` and
+    /// set up by the functions themselves.
+    ///
+    /// # Safety
+    /// The processor must have AVX-512 F (the caller is compiled with it).
+    #[inline(always)]
+    unsafe fn set_up_lanes(&self, a: &mut Arrivals, rays: &[Ray]) {
+        unsafe {
+            // The rays' eight floats by row, the last ray repeated in the unused lanes.
+            let mut rows = [PerLane([0f32; LANES]); 8];
+            for lane in 0..LANES {
+                let r = &rays[a.ray[lane.min(a.len - 1)]];
+                let values = [r.origin.x, r.origin.y, r.origin.z, r.direction.x, r.direction.y, r.direction.z];
+                for (row, v) in rows.iter_mut().zip(values.into_iter().chain([r.tmin, r.tmax])) {
+                    row.0[lane] = v;
+                }
+            }
+            // Macros rather than closures, as in `inner_round`.
+            macro_rules! row {
+                ($k:expr) => {
+                    _mm512_load_ps(rows[$k].0.as_ptr())
+                };
+            }
+            let (o, d) = ([row!(0), row!(1), row!(2)], [row!(3), row!(4), row!(5)]);
+            let (tmin, tmax) = (row!(6), row!(7));
+            let infinity = _mm512_set1_ps(f32::INFINITY);
+            let one = _mm512_set1_ps(1.0);
+            macro_rules! finite {
+                ($v:expr) => {
+                    _mm512_cmp_ps_mask::<_CMP_LT_OQ>(_mm512_abs_ps($v), infinity)
+                };
+            }
+            // The ray is valid and every direction component non-zero (so no `direction == 0`
+            // branch of the clip is taken).
+            let mut plain = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(tmin, tmax);
+            for axis in 0..3 {
+                plain &= finite!(o[axis]) & finite!(d[axis]);
+                plain &= _mm512_cmp_ps_mask::<_CMP_NEQ_OQ>(d[axis], _mm512_setzero_ps());
+            }
+            let inv_dir = [_mm512_div_ps(one, d[0]), _mm512_div_ps(one, d[1]), _mm512_div_ps(one, d[2])];
+            for v in inv_dir {
+                plain &= finite!(v);
+            }
+            if self.root_box.is_empty() {
+                plain = 0;
+            }
+            // TraversalRay::new: the origin's and the direction's largest magnitudes.
+            macro_rules! magnitude {
+                ($v:expr) => {
+                    _mm512_max_ps(_mm512_max_ps(_mm512_abs_ps($v[0]), _mm512_abs_ps($v[1])), _mm512_abs_ps($v[2]))
+                };
+            }
+            let scale = _mm512_add_ps(magnitude!(o), _mm512_set1_ps(self.scene_scale));
+            let pad = _mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(TRIANGLE_ERROR), scale), magnitude!(d));
+            macro_rules! pad_at {
+                ($t:expr) => {
+                    _mm512_add_ps(pad, _mm512_mul_ps(_mm512_set1_ps(SPLIT_ERROR), _mm512_abs_ps($t)))
+                };
+            }
+            // TraversalRay::clip against the root box. Nothing here is NaN but a padded bound
+            // that overflowed (infinity minus infinity), which `f32::max`/`min` skip; MAXPS and
+            // MINPS return their second operand then, so the running bound goes second.
+            let (mut t0, mut t1) = (tmin, tmax);
+            for axis in 0..3 {
+                let low = _mm512_set1_ps(self.root_box.min[axis]);
+                let high = _mm512_set1_ps(self.root_box.max[axis]);
+                let near = _mm512_mul_ps(_mm512_sub_ps(low, o[axis]), inv_dir[axis]);
+                let far = _mm512_mul_ps(_mm512_sub_ps(high, o[axis]), inv_dir[axis]);
+                let (near, far) = (_mm512_min_ps(near, far), _mm512_max_ps(near, far));
+                t0 = _mm512_max_ps(_mm512_sub_ps(near, pad_at!(near)), t0);
+                t1 = _mm512_min_ps(_mm512_add_ps(far, pad_at!(far)), t1);
+            }
+            let enters = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t0, t1)
+                & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(t0, infinity)
+                & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(t1, _mm512_set1_ps(f32::NEG_INFINITY));
+            // PreparedRay::new: the dominant axis kz (x on ties with y and z, then y on ties
+            // with z), kx and ky after it, swapped where the direction points down kz.
+            let m = [_mm512_abs_ps(d[0]), _mm512_abs_ps(d[1]), _mm512_abs_ps(d[2])];
+            let x_major = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(m[0], m[1]) & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(m[0], m[2]);
+            let y_major = !x_major & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(m[1], m[2]);
+            // The axis `x`, `y` or `z` by the lane's dominant axis.
+            macro_rules! by_major {
+                ($x:expr, $y:expr, $z:expr) => {
+                    _mm512_mask_blend_epi32(
+                        x_major,
+                        _mm512_mask_blend_epi32(y_major, _mm512_set1_epi32($z), _mm512_set1_epi32($y)),
+                        _mm512_set1_epi32($x),
+                    )
+                };
+            }
+            // The direction's component on each lane's axis `k`.
+            macro_rules! on_axis {
+                ($k:expr) => {{
+                    let is_x = _mm512_cmpeq_epi32_mask($k, _mm512_setzero_si512());
+                    let is_y = _mm512_cmpeq_epi32_mask($k, _mm512_set1_epi32(1));
+                    _mm512_mask_blend_ps(is_x, _mm512_mask_blend_ps(is_y, d[2], d[1]), d[0])
+                }};
+            }
+            let kz = by_major!(0, 1, 2);
+            let (kx, ky) = (by_major!(1, 2, 0), by_major!(2, 0, 1));
+            let d_kz = on_axis!(kz);
+            let down = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d_kz, _mm512_setzero_ps());
+            let (kx, ky) = (_mm512_mask_blend_epi32(down, kx, ky), _mm512_mask_blend_epi32(down, ky, kx));
+            let shear =
+                [_mm512_div_ps(on_axis!(kx), d_kz), _mm512_div_ps(on_axis!(ky), d_kz), _mm512_div_ps(one, d_kz)];
+            for axis in 0..3 {
+                _mm512_store_ps(a.inv_dir[axis].0.as_mut_ptr(), inv_dir[axis]);
+                _mm512_store_ps(a.shear[axis].0.as_mut_ptr(), shear[axis]);
+            }
+            for (row, k) in a.axes.iter_mut().zip([kx, ky, kz]) {
+                _mm512_store_si512(row.0.as_mut_ptr().cast(), k);
+            }
+            _mm512_store_ps(a.pad.0.as_mut_ptr(), pad);
+            _mm512_store_ps(a.t0.0.as_mut_ptr(), t0);
+            _mm512_store_ps(a.t1.0.as_mut_ptr(), t1);
+            a.by_ray = !plain;
+            a.enters = enters;
+        }
+    }
+}
+
+/// Puts ray `i` (`ray`) into `lane` with its set-up: the reciprocals of its direction, its
+/// distance pad, its interval inside the root box and its prepared form.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn place(
+    w: &mut Walks,
+    lane: usize,
+    i: usize,
+    ray: &Ray,
+    inv_dir: [f32; 3],
+    pad: f32,
+    (t0, t1): (f32, f32),
+    prepared: PreparedRay,
+) {
+    let bit = 1u16 << lane;
+    for (a, inv) in inv_dir.into_iter().enumerate() {
+        w.origin[a].0[lane] = ray.origin[a];
+        w.direction[a].0[lane] = ray.direction[a];
+        w.inv_dir[a].0[lane] = inv;
+        w.negative[a] = if ray.direction[a] < 0.0 { w.negative[a] | bit } else { w.negative[a] & !bit };
+    }
+    w.pad.0[lane] = pad;
+    w.tmin.0[lane] = ray.tmin;
+    w.best_t.0[lane] = ray.tmax;
+    (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
+    w.node.0[lane] = 0;
+    w.stack_len.0[lane] = 1;
+    w.prepared[lane] = prepared;
+    w.best[lane] = None;
+    w.ray[lane] = i;
+}
+
+/// The rays not yet given to a lane, and the set-up of the next (up to) sixteen of them,
+/// computed in the lanes by [`KdTree::set_up_lanes`].
+struct Arrivals<'a> {
+    which: &'a [usize],
+    /// How many of `which` have been taken into `ray`.
+    taken: usize,
+    ray: [usize; LANES],
+    /// Rays in `ray`, and how many of them have gone to a lane (or been answered as misses).
+    len: usize,
+    next: usize,
+    /// The rays that enter the root box, and those set up one by one instead.
+    enters: u16,
+    by_ray: u16,
+    inv_dir: [PerLane<f32>; 3],
+    pad: PerLane<f32>,
+    t0: PerLane<f32>,
+    t1: PerLane<f32>,
+    /// kx, ky, kz of the triangle test's axis permutation, and its shear.
+    axes: [PerLane<u32>; 3],
+    shear: [PerLane<f32>; 3],
+}
+
+impl<'a> Arrivals<'a> {
+    fn new(which: &'a [usize]) -> Arrivals<'a> {
+        let zero = PerLane([0.0f32; LANES]);
+        Arrivals {
+            which,
+            taken: 0,
+            ray: [0; LANES],
+            len: 0,
+            next: 0,
+            enters: 0,
+            by_ray: 0,
+            inv_dir: [zero; 3],
+            pad: zero,
+            t0: zero,
+            t1: zero,
+            axes: [PerLane([0; LANES]); 3],
+            shear: [zero; 3],
+        }
     }
 }
 
