@@ -275,6 +275,24 @@ mod tests {
             }
             rays.push(ray);
         }
+        // Rays the sixteen-lane set-up leaves to the single-ray functions or must clip like
+        // them: invalid rays, subnormal and huge components, infinite and reversed ranges,
+        // rays that miss the root box or start far away.
+        let tiny = f32::MIN_POSITIVE / 4.0;
+        for k in 0..64 {
+            let mut ray = Ray::new(point() * 2.0 - 0.5, point() - 0.5);
+            match k % 8 {
+                0 => ray.direction[k % 3] = tiny,
+                1 => ray.direction[k % 3] = -tiny,
+                2 => ray.origin[k % 3] = f32::NAN,
+                3 => (ray.tmin, ray.tmax) = (1.0, 0.5),
+                4 => ray.origin *= 1e30,
+                5 => ray.tmin = f32::NEG_INFINITY,
+                6 => ray.direction *= 1e-30,
+                _ => ray.origin += Vec3::new(5.0, 5.0, 5.0),
+            }
+            rays.push(ray);
+        }
         let which: Vec<usize> = (0..rays.len()).filter(|i| i % 3 != 1).collect();
         // The sixteen-lane walks where this processor can run them.
         #[cfg(target_arch = "x86_64")]
