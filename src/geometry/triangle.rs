@@ -412,29 +412,56 @@ impl PreparedRay {
         if negative != 0 && positive != 0 {
             return None;
         }
-        self.hit_in_lanes(tri, rel, [sheared_x, sheared_y], edges, tmin, tmax)
+        self.hit_in_lanes(tri, rel, [sheared_x, sheared_y], rel_z, edges, (tmin, tmax))
     }
 
-    /// The scalar test's [`PreparedRay::hit_at`] with its inputs taken out of the lanes.
-    #[inline(never)]
+    /// The scalar test's [`PreparedRay::hit_at`] computed from the lanes: the same operations
+    /// in the same order (the maxima over the vertices and the sheared coordinates, the
+    /// distance's three products), so the same hit. Inlined: each test that passed the signs
+    /// went out of line twice, through an array copy of the lanes, and those two calls took 6%
+    /// of the samples of a batch of the bunny's diffuse rays in perf.
+    #[inline(always)]
     fn hit_in_lanes(
         &self,
         tri: &TriangleLanes,
         rel: [Vec4; 3],
         [sx, sy]: [Vec4; 2],
+        rel_z: Vec4,
         edges: Vec4,
-        tmin: f32,
-        tmax: f32,
+        (tmin, tmax): (f32, f32),
     ) -> Option<TriangleHit> {
-        let vertex = |i: usize| Vec3::new(rel[0][i], rel[1][i], rel[2][i]);
-        let sheared = [sx[0], sy[0], sx[1], sy[1], sx[2], sy[2]];
         let [u, v, w, _] = edges.to_array();
-        self.hit_at(&tri.triangle(), [vertex(0), vertex(1), vertex(2)], sheared, [u, v, w], tmin, tmax)
+        let det = u + v + w;
+        // undecided_in_f32 over lanes 0-2 (lane 3 holds no vertex).
+        let vertices = rel[0].abs().max(rel[1].abs()).max(rel[2].abs());
+        let s = vertices.x.max(vertices.y).max(vertices.z);
+        let sheared = sx.abs().max(sy.abs());
+        let p = sheared.x.max(sheared.y).max(sheared.z);
+        if det.abs() <= DET_ERROR * s * p || det.is_nan() {
+            return self.undecided_lanes(tri, tmin, tmax);
+        }
+        let [az, bz, cz, _] = (edges * (rel_z * self.sz)).to_array();
+        let t = (az + bz + cz) / det;
+        // Written so that a NaN t fails the test; a t that overflowed is no hit either.
+        if !(t >= tmin && t <= tmax && t.abs() < f32::INFINITY) {
+            return None;
+        }
+        let inv = 1.0 / det;
+        Some(TriangleHit { t, u: v * inv, v: w * inv })
+    }
+
+    /// A triangle of the lane test that [`undecided_in_f32`] flags, decided in f64.
+    #[cold]
+    #[inline(never)]
+    fn undecided_lanes(&self, tri: &TriangleLanes, tmin: f32, tmax: f32) -> Option<TriangleHit> {
+        let permutation = [self.kx, self.ky, self.kz];
+        intersect_in_f64(self.origin, self.direction, permutation, &tri.triangle(), tmin, tmax)
     }
 
     /// The rest of [`PreparedRay::intersect`] once the origin is inside the triangle's
     /// projection (or on its edge): the distance, the range check and the barycentrics. Out of
-    /// line: few tests get this far, and the traversal loops that inline the test stay small.
+    /// line: few tests get this far, and the loops that inline the test stay small (the
+    /// traversal's leaves use the lane test, whose `hit_in_lanes` computes the same inline).
     #[inline(never)]
     fn hit_at(
         &self,
@@ -612,7 +639,11 @@ mod tests {
         let bits = |h: Option<TriangleHit>| h.map(|h| [h.t.to_bits(), h.u.to_bits(), h.v.to_bits()]);
         let mut hits = 0;
         for i in 0..200_000 {
-            let [a, b, c, o, d] = [(); 5].map(|()| Vec3::new(next(), next(), next()));
+            let [a, b, mut c, o, d] = [(); 5].map(|()| Vec3::new(next(), next(), next()));
+            // Slivers, which the f64 path decides, in one case in eight.
+            if i % 8 == 7 {
+                c = a + (b - a) * 0.37 + Vec3::splat(1e-7);
+            }
             let tri = Triangle::new(a, b, c);
             // Random directions (axis-parallel ones among them, with zero components), and
             // directions aimed at the middle of an edge or inside the triangle.
@@ -626,8 +657,10 @@ mod tests {
                 continue;
             }
             let ray = PreparedRay::new(&Ray::new(o, d));
-            let scalar = ray.intersect(&tri, 0.0, f32::INFINITY);
-            assert_eq!(bits(ray.intersect_lanes(&TriangleLanes::new(&tri), 0.0, f32::INFINITY)), bits(scalar));
+            // Finite ranges too, some of them ending near the hit.
+            let (tmin, tmax) = if i % 4 == 3 { (0.25, 0.5 + next().abs()) } else { (0.0, f32::INFINITY) };
+            let scalar = ray.intersect(&tri, tmin, tmax);
+            assert_eq!(bits(ray.intersect_lanes(&TriangleLanes::new(&tri), tmin, tmax)), bits(scalar));
             hits += scalar.is_some() as u32;
         }
         assert!(hits > 10_000, "only {hits} hits: the test would say little");
