@@ -437,25 +437,18 @@ impl PreparedRay {
         let s = vertices.x.max(vertices.y).max(vertices.z);
         let sheared = sx.abs().max(sy.abs());
         let p = sheared.x.max(sheared.y).max(sheared.z);
-        if det.abs() <= DET_ERROR * s * p || det.is_nan() {
+        if det_undecided(det, s, p) {
             return self.undecided_lanes(tri, tmin, tmax);
         }
-        let [az, bz, cz, _] = (edges * (rel_z * self.sz)).to_array();
-        let t = (az + bz + cz) / det;
-        // Written so that a NaN t fails the test; a t that overflowed is no hit either.
-        if !(t >= tmin && t <= tmax && t.abs() < f32::INFINITY) {
-            return None;
-        }
-        let inv = 1.0 / det;
-        Some(TriangleHit { t, u: v * inv, v: w * inv })
+        let [ua, vb, wc, _] = (edges * (rel_z * self.sz)).to_array();
+        hit_from_products(det, [ua, vb, wc], [v, w], tmin, tmax)
     }
 
     /// A triangle of the lane test that [`undecided_in_f32`] flags, decided in f64.
     #[cold]
     #[inline(never)]
     fn undecided_lanes(&self, tri: &TriangleLanes, tmin: f32, tmax: f32) -> Option<TriangleHit> {
-        let permutation = [self.kx, self.ky, self.kz];
-        intersect_in_f64(self.origin, self.direction, permutation, &tri.triangle(), tmin, tmax)
+        intersect_in_f64(self.origin, self.direction, self.permutation(), &tri.triangle(), tmin, tmax)
     }
 
     /// The rest of [`PreparedRay::intersect`] once the origin is inside the triangle's
@@ -474,18 +467,26 @@ impl PreparedRay {
     ) -> Option<TriangleHit> {
         let det = u + v + w;
         if undecided_in_f32(det, rel, sheared) {
-            return intersect_in_f64(self.origin, self.direction, [self.kx, self.ky, self.kz], tri, tmin, tmax);
+            return intersect_in_f64(self.origin, self.direction, self.permutation(), tri, tmin, tmax);
         }
         let kz = self.kz;
         let (az, bz, cz) = (self.sz * rel[0][kz], self.sz * rel[1][kz], self.sz * rel[2][kz]);
-        let t = (u * az + v * bz + w * cz) / det;
-        // Written so that a NaN t fails the test; a t that overflowed is no hit either.
-        if !(t >= tmin && t <= tmax && t.abs() < f32::INFINITY) {
-            return None;
-        }
-        let inv = 1.0 / det;
-        Some(TriangleHit { t, u: v * inv, v: w * inv })
+        hit_from_products(det, [u * az, v * bz, w * cz], [v, w], tmin, tmax)
     }
+}
+
+/// The end of the watertight test, shared by the scalar and lane tests: the distance from the
+/// edge functions' products with the scaled vertex depths (`u * az`, `v * bz`, `w * cz`), the
+/// range check and the barycentrics of `b` and `c` (`v` and `w` over `det`).
+#[inline(always)]
+fn hit_from_products(det: f32, [ua, vb, wc]: [f32; 3], [v, w]: [f32; 2], tmin: f32, tmax: f32) -> Option<TriangleHit> {
+    let t = (ua + vb + wc) / det;
+    // Written so that a NaN t fails the test; a t that overflowed is no hit either.
+    if !(t >= tmin && t <= tmax && t.abs() < f32::INFINITY) {
+        return None;
+    }
+    let inv = 1.0 / det;
+    Some(TriangleHit { t, u: v * inv, v: w * inv })
 }
 
 /// An edge function `p * q - r * s` of the watertight test recomputed in f64, for one that came
@@ -519,6 +520,13 @@ pub(crate) const DET_ERROR: f32 = 128.0 * f32::EPSILON;
 pub(crate) fn undecided_in_f32(det: f32, rel: [Vec3; 3], sheared: [f32; 6]) -> bool {
     let s = rel[0].abs().max(rel[1].abs()).max(rel[2].abs()).max_element();
     let p = sheared.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    det_undecided(det, s, p)
+}
+
+/// [`undecided_in_f32`] from the largest vertex coordinate `s` and the largest sheared
+/// coordinate `p` (the lane test computes them in its lanes).
+#[inline(always)]
+fn det_undecided(det: f32, s: f32, p: f32) -> bool {
     det.abs() <= DET_ERROR * s * p || det.is_nan()
 }
 

@@ -160,7 +160,7 @@ impl KdTree {
     #[inline(always)]
     fn round<const ANY_HIT: bool>(&self, w: &mut Walks, rays: &[Ray], pending: &mut Arrivals, out: &mut [Option<Hit>]) {
         // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
-        let leaf = unsafe { self.inner_round(w, w.active) };
+        let leaf = unsafe { self.inner_round(w) };
         let arriving = leaf & !w.staged;
         for lane in set_bits(arriving as u32) {
             let node = self.nodes[w.node.0[lane] as usize];
@@ -188,7 +188,8 @@ impl KdTree {
     /// # Safety
     /// The processor must have AVX-512 F (the caller is compiled with it).
     #[inline(always)]
-    unsafe fn inner_round(&self, w: &mut Walks, active: u16) -> u16 {
+    unsafe fn inner_round(&self, w: &mut Walks) -> u16 {
+        let active = w.active;
         unsafe {
             let one = _mm512_set1_epi32(1);
             let three = _mm512_set1_epi32(3);
@@ -312,30 +313,39 @@ impl KdTree {
         out: &mut [Option<Hit>],
     ) -> bool {
         loop {
-            if pending.next == pending.len && !self.set_up_next(pending, rays) {
+            if pending.next == pending.group.len() && !self.set_up_next(pending, rays) {
                 return false;
             }
             let k = pending.next;
             pending.next += 1;
-            let (i, bit) = (pending.ray[k], 1u16 << k);
+            let (i, bit) = (pending.group[k], 1u16 << k);
             let ray = &rays[i];
-            if pending.by_ray & bit != 0 {
-                let Some((tr, t0, t1)) = TraversalRay::entering(self, ray) else {
-                    out[i] = None;
-                    continue;
-                };
-                place(w, lane, i, ray, tr.inv_dir, tr.pad, (t0, t1), PreparedRay::new(ray));
-            } else if pending.enters & bit != 0 {
-                let a = pending;
-                let inv_dir = [a.inv_dir[0].0[k], a.inv_dir[1].0[k], a.inv_dir[2].0[k]];
-                let axes = [a.axes[0].0[k] as usize, a.axes[1].0[k] as usize, a.axes[2].0[k] as usize];
-                let shear = [a.shear[0].0[k], a.shear[1].0[k], a.shear[2].0[k]];
-                let prepared = PreparedRay::from_parts(ray.origin, ray.direction, axes, shear);
-                place(w, lane, i, ray, inv_dir, a.pad.0[k], (a.t0.0[k], a.t1.0[k]), prepared);
+            let set_up = if pending.by_ray & bit != 0 {
+                TraversalRay::entering(self, ray)
+                    .map(|(tr, t0, t1)| (tr.inv_dir, tr.pad, t0, t1, PreparedRay::new(ray)))
             } else {
+                (pending.enters & bit != 0).then(|| pending.set_up(k, ray))
+            };
+            let Some((inv_dir, pad, t0, t1, prepared)) = set_up else {
                 out[i] = None;
                 continue;
+            };
+            let bit = 1u16 << lane;
+            for (a, inv) in inv_dir.into_iter().enumerate() {
+                w.origin[a].0[lane] = ray.origin[a];
+                w.direction[a].0[lane] = ray.direction[a];
+                w.inv_dir[a].0[lane] = inv;
+                w.negative[a] = if ray.direction[a] < 0.0 { w.negative[a] | bit } else { w.negative[a] & !bit };
             }
+            w.pad.0[lane] = pad;
+            w.tmin.0[lane] = ray.tmin;
+            w.best_t.0[lane] = ray.tmax;
+            (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
+            w.node.0[lane] = 0;
+            w.stack_len.0[lane] = 1;
+            w.prepared[lane] = prepared;
+            w.best[lane] = None;
+            w.ray[lane] = i;
             return true;
         }
     }
@@ -344,14 +354,9 @@ impl KdTree {
     /// when none is left.
     #[inline(always)]
     fn set_up_next(&self, a: &mut Arrivals, rays: &[Ray]) -> bool {
-        a.len = 0;
+        (a.group, a.rest) = a.rest.split_at(a.rest.len().min(LANES));
         a.next = 0;
-        while a.len < LANES && a.taken < a.which.len() {
-            a.ray[a.len] = a.which[a.taken];
-            a.len += 1;
-            a.taken += 1;
-        }
-        if a.len == 0 {
+        if a.group.is_empty() {
             return false;
         }
         // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
@@ -374,7 +379,7 @@ impl KdTree {
             // The rays' eight floats by row, the last ray repeated in the unused lanes.
             let mut rows = [PerLane([0f32; LANES]); 8];
             for lane in 0..LANES {
-                let r = &rays[a.ray[lane.min(a.len - 1)]];
+                let r = &rays[a.group[lane.min(a.group.len() - 1)]];
                 let values = [r.origin.x, r.origin.y, r.origin.z, r.direction.x, r.direction.y, r.direction.z];
                 for (row, v) in rows.iter_mut().zip(values.into_iter().chain([r.tmin, r.tmax])) {
                     row.0[lane] = v;
@@ -484,47 +489,14 @@ impl KdTree {
     }
 }
 
-/// Puts ray `i` (`ray`) into `lane` with its set-up: the reciprocals of its direction, its
-/// distance pad, its interval inside the root box and its prepared form.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn place(
-    w: &mut Walks,
-    lane: usize,
-    i: usize,
-    ray: &Ray,
-    inv_dir: [f32; 3],
-    pad: f32,
-    (t0, t1): (f32, f32),
-    prepared: PreparedRay,
-) {
-    let bit = 1u16 << lane;
-    for (a, inv) in inv_dir.into_iter().enumerate() {
-        w.origin[a].0[lane] = ray.origin[a];
-        w.direction[a].0[lane] = ray.direction[a];
-        w.inv_dir[a].0[lane] = inv;
-        w.negative[a] = if ray.direction[a] < 0.0 { w.negative[a] | bit } else { w.negative[a] & !bit };
-    }
-    w.pad.0[lane] = pad;
-    w.tmin.0[lane] = ray.tmin;
-    w.best_t.0[lane] = ray.tmax;
-    (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
-    w.node.0[lane] = 0;
-    w.stack_len.0[lane] = 1;
-    w.prepared[lane] = prepared;
-    w.best[lane] = None;
-    w.ray[lane] = i;
-}
-
 /// The rays not yet given to a lane, and the set-up of the next (up to) sixteen of them,
 /// computed in the lanes by [`KdTree::set_up_lanes`].
 struct Arrivals<'a> {
-    which: &'a [usize],
-    /// How many of `which` have been taken into `ray`.
-    taken: usize,
-    ray: [usize; LANES],
-    /// Rays in `ray`, and how many of them have gone to a lane (or been answered as misses).
-    len: usize,
+    /// The rays after the current group.
+    rest: &'a [usize],
+    /// The current group (at most sixteen rays), and how many of them have gone to a lane or
+    /// been answered as misses.
+    group: &'a [usize],
     next: usize,
     /// The rays that enter the root box, and those set up one by one instead.
     enters: u16,
@@ -542,10 +514,8 @@ impl<'a> Arrivals<'a> {
     fn new(which: &'a [usize]) -> Arrivals<'a> {
         let zero = PerLane([0.0f32; LANES]);
         Arrivals {
-            which,
-            taken: 0,
-            ray: [0; LANES],
-            len: 0,
+            rest: which,
+            group: &[],
             next: 0,
             enters: 0,
             by_ray: 0,
@@ -556,6 +526,17 @@ impl<'a> Arrivals<'a> {
             axes: [PerLane([0; LANES]); 3],
             shear: [zero; 3],
         }
+    }
+
+    /// The set-up of ray `k` of the group (`ray`), as `TraversalRay::entering` and
+    /// `PreparedRay::new` give it: the reciprocals of its direction, its distance pad, its
+    /// interval inside the root box and its prepared form.
+    #[inline(always)]
+    fn set_up(&self, k: usize, ray: &Ray) -> ([f32; 3], f32, f32, f32, PreparedRay) {
+        let row = |rows: &[PerLane<f32>; 3]| [rows[0].0[k], rows[1].0[k], rows[2].0[k]];
+        let axes = [0, 1, 2].map(|axis| self.axes[axis].0[k] as usize);
+        let prepared = PreparedRay::from_parts(ray.origin, ray.direction, axes, row(&self.shear));
+        (row(&self.inv_dir), self.pad.0[k], self.t0.0[k], self.t1.0[k], prepared)
     }
 }
 
