@@ -283,6 +283,12 @@ impl Walk {
         let node: Node = tree.nodes[self.node as usize];
         if !node.is_leaf() {
             rec.visit(self.node);
+            // The right child's line, asked for before the choice of child is known: when the
+            // walk goes there next (or pops it later), the load has a head start of the whole
+            // choice. The left child is the next node, mostly in the same line. One thread,
+            // 300,000 rays, against no request: the dragon's diffuse and random rays 0.90-0.94
+            // and 0.92-0.97 of the time, the bunny's 0.97 and 0.94-0.95, the others 0.96-1.02.
+            prefetch_address(tree.nodes.as_ptr().wrapping_add(node.right_child() as usize).cast());
             if let Some(next) = self.next_child(node, tree.empty_tail) {
                 self.node = next;
                 return true;
