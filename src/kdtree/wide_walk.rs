@@ -36,9 +36,7 @@
 
 use super::KdTree;
 use super::lanes::set_bits;
-use super::traverse::{
-    DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch, prefetch_all, test_leaf, unsplit_sides,
-};
+use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_all, test_leaf, unsplit_sides};
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
@@ -170,15 +168,43 @@ impl KdTree {
             self.leaf_lane::<ANY_HIT>(w, lane);
         }
         w.staged = arriving;
-        for lane in set_bits(w.active as u32) {
-            if w.node.0[lane] == DONE {
-                out[w.ray[lane]] = w.best[lane];
-                if !self.start_lane(w, lane, rays, pending, out) {
-                    w.active &= !(1 << lane);
-                }
-            } else {
-                prefetch(&self.nodes[w.node.0[lane] as usize]);
+        // SAFETY: as above.
+        let done = unsafe { self.request_nodes(w) } & w.active;
+        for lane in set_bits(done as u32) {
+            out[w.ray[lane]] = w.best[lane];
+            if !self.start_lane(w, lane, rays, pending, out) {
+                w.active &= !(1 << lane);
             }
+        }
+    }
+
+    /// Asks for the node of every lane whose walk goes on, sixteen prefetches without a loop
+    /// (a lane with no walk or at the end of one asks for the root); returns the lanes whose
+    /// walk is over. A loop over the lanes that tested each for the end of its walk before
+    /// its prefetch took about seven instructions per lane; one thread, 300,000 rays, against
+    /// it: the conference room's diffuse and random rays 0.93 and 0.96 of the time, Sponza's
+    /// random rays 0.96, the bunny's diffuse and random rays 0.97 and 0.99, the dragon's
+    /// 0.98-1.00.
+    ///
+    /// # Safety
+    /// The processor must have AVX-512 F (the caller is compiled with it).
+    #[inline(always)]
+    unsafe fn request_nodes(&self, w: &Walks) -> u16 {
+        unsafe {
+            let node = _mm512_load_si512(w.node.0.as_ptr().cast());
+            let done = _mm512_cmpeq_epi32_mask(node, _mm512_set1_epi32(DONE as i32));
+            let node = _mm512_mask_blend_epi32(done, node, _mm512_setzero_si512());
+            let base = _mm512_set1_epi64(self.nodes.as_ptr() as i64);
+            let low = _mm512_cvtepu32_epi64(_mm512_castsi512_si256(node));
+            let high = _mm512_cvtepu32_epi64(_mm512_extracti64x4_epi64::<1>(node));
+            let mut addresses = PerLane([0u64; LANES]);
+            let at = addresses.0.as_mut_ptr();
+            _mm512_store_si512(at.cast(), _mm512_add_epi64(base, _mm512_slli_epi64::<3>(low)));
+            _mm512_store_si512(at.add(LANES / 2).cast(), _mm512_add_epi64(base, _mm512_slli_epi64::<3>(high)));
+            for &a in &addresses.0 {
+                _mm_prefetch::<_MM_HINT_T0>(a as *const i8);
+            }
+            done
         }
     }
 
