@@ -238,7 +238,7 @@ impl TriangleLanes {
     #[inline(always)]
     fn lanes(&self) -> [Vec4; 3] {
         let c = &self.coords;
-        [Vec4::from_slice(&c[0..4]), Vec4::from_slice(&c[3..7]), Vec4::from_slice(&c[5..9]).yzwx()]
+        [load4(&c[0..4]), load4(&c[3..7]), load4(&c[5..9]).yzwx()]
     }
 
     /// The triangle back.
@@ -248,6 +248,18 @@ impl TriangleLanes {
         let vertex = |i: usize| Vec3::new(x[i], y[i], z[i]);
         Triangle::new(vertex(0), vertex(1), vertex(2))
     }
+}
+
+/// Four consecutive floats as one unaligned SIMD load. `Vec4::from_slice` builds the vector
+/// from four scalar reads, which compile to two to four loads and shuffles.
+#[inline(always)]
+fn load4(values: &[f32]) -> Vec4 {
+    let four: &[f32; 4] = values.try_into().expect("four floats");
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `four` is four readable floats; the load has no alignment requirement.
+    return Vec4::from(unsafe { std::arch::x86_64::_mm_loadu_ps(four.as_ptr()) });
+    #[cfg(not(target_arch = "x86_64"))]
+    Vec4::from_array(*four)
 }
 
 /// A hit of a ray on one triangle: distance and barycentric coordinates of `b` and `c`.
