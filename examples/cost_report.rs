@@ -30,7 +30,7 @@ struct Options {
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_value = "1.5,2.5,4")]
     costs: Vec<f32>,
     /// Ray kinds, comma-separated: camera, diffuse, random.
-    #[arg(long, value_delimiter = ',', value_parser = parse_kind, default_value = "camera,diffuse,random")]
+    #[arg(long, value_delimiter = ',', default_value = "camera,diffuse,random")]
     kinds: Vec<RayKind>,
     /// Rays per kind.
     #[arg(long, default_value_t = 300_000, value_parser = RangedU64ValueParser::<usize>::new().range(1..))]
@@ -38,10 +38,6 @@ struct Options {
     /// Passes per tree and way of tracing; each keeps its fastest.
     #[arg(long, default_value_t = 5, value_parser = RangedU64ValueParser::<usize>::new().range(1..))]
     rounds: usize,
-}
-
-fn parse_kind(s: &str) -> Result<RayKind, String> {
-    s.parse()
 }
 
 /// Fastest pass, in nanoseconds per ray, of each way of tracing.

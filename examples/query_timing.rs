@@ -26,7 +26,7 @@ struct Options {
     /// The mesh.
     mesh: PathBuf,
     /// Ray kinds, comma-separated: camera, diffuse, random (seeded, as `kdray rays`).
-    #[arg(long, value_delimiter = ',', value_parser = parse_kind, default_value = "camera,diffuse,random")]
+    #[arg(long, value_delimiter = ',', default_value = "camera,diffuse,random")]
     kinds: Vec<RayKind>,
     /// Rays per kind.
     #[arg(long, default_value_t = 300_000, value_parser = RangedU64ValueParser::<usize>::new().range(1..))]
@@ -37,10 +37,6 @@ struct Options {
     /// A rays file to time instead of the generated kinds.
     #[arg(long)]
     rays: Option<PathBuf>,
-}
-
-fn parse_kind(s: &str) -> Result<RayKind, String> {
-    s.parse()
 }
 
 fn main() {

@@ -163,7 +163,7 @@ struct TraceArgs {
 struct RaysArgs {
     mesh: PathBuf,
     /// camera, random or diffuse.
-    #[arg(long, value_parser = parse_kind)]
+    #[arg(long)]
     kind: rays::RayKind,
     /// Number of rays.
     #[arg(long)]
@@ -176,10 +176,6 @@ struct RaysArgs {
     out: PathBuf,
     #[command(flatten)]
     build: BuildArgs,
-}
-
-fn parse_kind(s: &str) -> Result<rays::RayKind, String> {
-    s.parse()
 }
 
 #[derive(Args)]
@@ -239,7 +235,7 @@ struct BenchArgs {
     #[arg(required = true)]
     meshes: Vec<PathBuf>,
     /// Ray kinds, comma-separated: camera, diffuse, random.
-    #[arg(long, value_delimiter = ',', value_parser = parse_kind, default_value = "camera,diffuse,random")]
+    #[arg(long, value_delimiter = ',', default_value = "camera,diffuse,random")]
     kinds: Vec<rays::RayKind>,
     /// Rays per kind.
     #[arg(long, default_value_t = 1_000_000)]

@@ -34,15 +34,8 @@
 //! and random rays 0.71 and 0.78 of the time, the dragon's 0.82 and 0.86, the conference room's
 //! 0.74 and 0.95, Sponza's 0.95 and 0.79.
 //!
-//! Where the time goes (measured just before `request_nodes` took out part of the per-lane work
-//! at the end of a round): a round of one set costs about 140 ns on the bunny's and the
-//! dragon's diffuse rays, and still 104-108 ns with 100 rays cycled so that everything is
-//! cached, so the rounds are bound by their instructions more than by memory. A round has
-//! about one lane at a leaf (3.7 triangle tests) and one to three pushes and pops. On the conference room's diffuse rays perf puts 29% of the samples on
-//! the vector step, 15% on the round's per-lane work, 16% on new rays and 21% on triangle tests.
-//! Tried and slower: testing the leaves' triangles in the lanes (a batch held only 3-7
-//! triangles), scalar pushes and pops instead of the scatters and gathers, a second step in the
-//! same round for lanes that stay in their cache line, and leaves staged for two rounds.
+//! `docs/traversal.md` says where a round's time goes and which changes to it were measured
+//! and dropped.
 
 use super::KdTree;
 use super::lanes::set_bits;
