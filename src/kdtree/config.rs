@@ -70,11 +70,12 @@ pub const MAX_LEVELS: u32 = 64;
 pub struct BuildConfig {
     /// How candidate planes are chosen.
     pub strategy: Strategy,
-    /// Cost of visiting one internal node, relative to `cost_intersection`. The default, 1.5
-    /// (a node step costs one and a half triangle tests), was measured for kdray's traversal;
-    /// `docs/build.md` has the numbers. pbrt's and the original specification's ratio is 1:80.
-    /// Scanned meshes (many small triangles) trace faster with about 4, architectural scenes
-    /// with the default.
+    /// Cost of visiting one internal node, relative to `cost_intersection`. The default, 4 (a
+    /// node step costs four triangle tests), was measured for kdray's traversal: single rays
+    /// trace faster with it than with smaller costs on most meshes, the trees are smaller
+    /// and build faster; `docs/build.md` has the numbers. Architectural scenes traced in
+    /// batches of scattered rays (the conference room, Sponza) do better with 1.5. pbrt's and
+    /// the original specification's ratio is 1:80.
     pub cost_traversal: f32,
     /// Cost of one ray/triangle test (default 1).
     pub cost_intersection: f32,
@@ -94,7 +95,7 @@ impl Default for BuildConfig {
     fn default() -> Self {
         BuildConfig {
             strategy: Strategy::Sah,
-            cost_traversal: 1.5,
+            cost_traversal: 4.0,
             cost_intersection: 1.0,
             empty_bonus: 0.2,
             max_depth: None,
