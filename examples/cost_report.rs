@@ -6,7 +6,7 @@
 //! triangle tests per ray (counted on every 30th ray), and checks that every tree gives the
 //! first tree's hits.
 //!
-//! Usage: `cargo run --release --example cost_report -- MESH [--costs 1.5,2.5,4]
+//! Usage: `cargo run --release --example cost_report -- MESH [--costs 4,1.5,2.5]
 //! [--kinds camera,diffuse,random] [--count 300000] [--rounds 5]`
 //!
 //! `docs/build.md` ("Why the defaults are what they are") gives this report's figures.
@@ -26,8 +26,9 @@ use std::time::Instant;
 struct Options {
     /// The mesh.
     mesh: PathBuf,
-    /// Traversal costs `C_t` to compare, comma-separated; ratios are against the first.
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_value = "1.5,2.5,4")]
+    /// Traversal costs `C_t` to compare, comma-separated; ratios are against the first (by
+    /// default the default cost, 4).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_value = "4,1.5,2.5")]
     costs: Vec<f32>,
     /// Ray kinds, comma-separated: camera, diffuse, random.
     #[arg(long, value_delimiter = ',', default_value = "camera,diffuse,random")]
