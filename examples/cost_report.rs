@@ -27,8 +27,9 @@ struct Options {
     /// The mesh.
     mesh: PathBuf,
     /// Traversal costs `C_t` to compare, comma-separated; ratios are against the first (by
-    /// default the default cost, 4).
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, default_value = "4,1.5,2.5")]
+    /// default the default cost, then 1.5 and 2.5).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true,
+          default_values_t = [BuildConfig::default().cost_traversal, 1.5, 2.5])]
     costs: Vec<f32>,
     /// Ray kinds, comma-separated: camera, diffuse, random.
     #[arg(long, value_delimiter = ',', default_value = "camera,diffuse,random")]
