@@ -222,6 +222,19 @@ impl TriangleLanes {
         TriangleLanes { coords: [a.x, b.x, c.x, a.y, b.y, c.y, a.z, b.z, c.z] }
     }
 
+    /// The lanes from the nine coordinates in their order: the x of `a`, `b`, `c`, then their
+    /// y, then their z.
+    #[inline(always)]
+    pub(crate) fn from_coordinates(coords: [f32; 9]) -> TriangleLanes {
+        TriangleLanes { coords }
+    }
+
+    /// The nine coordinates in their order (see [`TriangleLanes::from_coordinates`]).
+    #[inline(always)]
+    pub(crate) fn coordinates(&self) -> [f32; 9] {
+        self.coords
+    }
+
     /// Coordinate `axis` of the three vertices.
     ///
     /// # Panics
@@ -342,6 +355,12 @@ impl PreparedRay {
     pub(crate) fn from_parts(origin: Vec3, direction: Vec3, [kx, ky, kz]: [usize; 3], [sx, sy, sz]: [f32; 3]) -> Self {
         debug_assert_eq!([kx, ky, kz], axis_permutation(direction));
         PreparedRay { origin, direction, kx, ky, kz, sx, sy, sz }
+    }
+
+    /// The ray's origin.
+    #[inline(always)]
+    pub fn origin(&self) -> Vec3 {
+        self.origin
     }
 
     /// The axis permutation `(kx, ky, kz)`: `kz` is the direction's dominant axis.

@@ -49,7 +49,7 @@ macro_rules! avx512_copy {
 pub(super) use avx512_copy;
 
 /// True when this processor has every feature of the AVX-512 copies.
-fn avx512_supported() -> bool {
+pub(super) fn avx512_supported() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::is_x86_feature_detected!("avx512f")

@@ -41,6 +41,16 @@ pub(super) trait Lanes<const N: usize>:
         Self::splat(self.to_array()[0])
     }
 
+    /// Lanes `0..count` set (all of them when `count >= N`).
+    fn lanes_below(count: usize) -> Self::Mask;
+
+    /// The floats at `values` in the lanes of `mask`, zero in the others.
+    ///
+    /// # Safety
+    /// `values` must point at `N` readable floats (the load may read all of them; only those
+    /// of `mask` are kept).
+    unsafe fn load_masked(values: *const f32, mask: Self::Mask) -> Self;
+
     /// `self` with lane `lane` set to `x`.
     #[inline(always)]
     fn with_lane(self, lane: usize, x: f32) -> Self {
@@ -142,6 +152,22 @@ impl Lanes<4> for Vec4 {
     #[inline(always)]
     fn cmpne(self, other: Vec4) -> BVec4A {
         Vec4::cmpne(self, other)
+    }
+    #[inline(always)]
+    fn lanes_below(count: usize) -> BVec4A {
+        // One comparison, where `BVec4A::new` from four flags is a dozen instructions in SSE2.
+        Vec4::new(0.0, 1.0, 2.0, 3.0).cmplt(Vec4::splat(count.min(4) as f32))
+    }
+    #[inline(always)]
+    unsafe fn load_masked(values: *const f32, mask: BVec4A) -> Vec4 {
+        // SAFETY: the caller guarantees four readable floats; the loads need no alignment.
+        #[cfg(target_arch = "x86_64")]
+        let all = Vec4::from(unsafe { std::arch::x86_64::_mm_loadu_ps(values) });
+        #[cfg(not(target_arch = "x86_64"))]
+        let all = Vec4::from_array(unsafe { values.cast::<[f32; 4]>().read_unaligned() });
+        // An AND with the mask, so that what lies beyond the row (another row's values,
+        // possibly mesh indices read as subnormal floats) never reaches the arithmetic.
+        Vec4::select(mask, all, Vec4::ZERO)
     }
 }
 
@@ -259,6 +285,16 @@ mod avx512 {
         fn cmpne(self, other: F32x16) -> Mask16 {
             // Unordered, like SSE's CMPNEQPS: true when either lane is NaN.
             Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn lanes_below(count: usize) -> Mask16 {
+            Mask16(if count >= 16 { u16::MAX } else { (1u16 << count) - 1 })
+        }
+        #[inline(always)]
+        unsafe fn load_masked(values: *const f32, mask: Mask16) -> F32x16 {
+            // SAFETY: a masked load reads only the lanes of the mask (the others fault on
+            // nothing), which the caller guarantees are readable.
+            F32x16(unsafe { _mm512_maskz_loadu_ps(mask.0, values) })
         }
     }
 

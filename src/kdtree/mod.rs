@@ -18,6 +18,7 @@ mod config;
 mod cost;
 mod isa;
 mod lanes;
+mod leaf;
 mod node;
 mod packet;
 mod stats;
@@ -35,9 +36,10 @@ pub use stats::TreeStats;
 pub(crate) use stream::ScatteredChooser;
 pub use traverse::QueryStats;
 
-use crate::geometry::{Aabb, Triangle, TriangleLanes};
+use crate::geometry::{Aabb, Triangle};
 use crate::mesh::Mesh;
 use build::{Builder, EventNode, Prim, PrimList};
+use leaf::LeafRows;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -48,22 +50,20 @@ use std::time::Instant;
 /// gathered at the end so the traversal can skip them by index;
 /// `bounds[i]` is the box around every triangle referenced below node `i`; leaves point into
 /// `indices`, the primitive-index list, so a triangle straddling a split is referenced from
-/// several leaves. For the queries, each entry of that list also has a copy of its triangle
-/// at the same position, in the layout of the SIMD test ([`TriangleLanes`]), with the entry's
-/// mesh index: a leaf's triangles are then one run of memory, where reading them through
-/// their indices cost a cache miss each (the copies made single rays 1.15x to 1.3x faster on
-/// the dragon's scattered rays; 40 bytes per reference, counted in
-/// [`TreeStats::memory_bytes`]).
+/// several leaves. For the queries, each leaf also has a copy of its triangles and their mesh
+/// indices, stored by row for the SIMD test of several triangles at once (`leaf.rs`): a
+/// leaf's triangles are then one run of memory, where reading them through their indices cost
+/// a cache miss each (the copies made single rays 1.15x to 1.3x faster on the dragon's
+/// scattered rays; 40 bytes per reference, counted in [`TreeStats::memory_bytes`]).
 #[derive(Clone, Debug)]
 pub struct KdTree {
     nodes: Vec<Node>,
     bounds: Vec<Aabb>,
     indices: Vec<u32>,
     triangles: Vec<Triangle>,
-    /// `leaf_triangles[k]` is the triangle `indices[k]` names, in the lane layout of the SIMD
-    /// test: the leaves' triangles in leaf order, so a leaf's tests read one run of memory
-    /// instead of an index and then a triangle elsewhere for each of them.
-    leaf_triangles: Vec<LeafTriangle>,
+    /// The leaves' triangles and mesh indices in leaf order, by row, so that a leaf's tests
+    /// read one run of memory instead of an index and then a triangle elsewhere for each.
+    leaf_rows: LeafRows,
     root_box: Aabb,
     /// Index of the first of the empty right leaves, which are stored last (the builder's
     /// assembly puts them there); `u32::MAX` when there are none.
@@ -73,19 +73,6 @@ pub struct KdTree {
     config: BuildConfig,
     build_seconds: f64,
 }
-
-/// A leaf's copy of one referenced triangle: its coordinates in the lane layout of the SIMD
-/// test, and its mesh index (the same as the primitive-index list's entry at that position),
-/// which the queries read only on a hit. Stored together, so that a hit costs no second miss
-/// in the index list.
-#[derive(Clone, Copy, Debug)]
-#[repr(C)]
-struct LeafTriangle {
-    lanes: TriangleLanes,
-    index: u32,
-}
-
-const _: () = assert!(std::mem::size_of::<LeafTriangle>() == 40);
 
 /// A reference for every triangle that can be hit (zero-area ones are left out), in mesh
 /// order. Collected at full length and then thinned: a parallel filter collects into pieces
@@ -124,13 +111,9 @@ impl KdTree {
                 builder.build(root_box, PrimList { prims, candidates: build::Candidates::Uniform(samples) })
             }
         };
-        let leaf_triangles = out
-            .indices
-            .par_iter()
-            .map(|&index| LeafTriangle { lanes: TriangleLanes::new(&triangles[index as usize]), index })
-            .collect();
+        let leaf_rows = LeafRows::new(&out.nodes, &out.indices, &triangles);
         KdTree {
-            leaf_triangles,
+            leaf_rows,
             nodes: out.nodes,
             bounds: out.bounds,
             empty_tail: out.empty_tail,

@@ -19,10 +19,11 @@
 //! bit-identical hits; the tests check that on every ray they run.
 
 use super::lanes::{LaneMask, Lanes};
+use super::leaf::Leaf;
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{KdTree, MAX_LEVELS, Node, isa};
-use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, TriangleLanes, axis_permutation, edge_in_f64, intersect_in_f64};
+use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, axis_permutation, edge_in_f64, intersect_in_f64};
 use glam::Vec4;
 use std::mem::MaybeUninit;
 
@@ -457,12 +458,18 @@ impl KdTree {
                     continue;
                 }
             } else {
-                let range = node.triangle_range();
-                for leaf_triangle in &self.leaf_triangles[range] {
-                    let (tri, lanes) = (leaf_triangle.index, &leaf_triangle.lanes);
-                    let hits = intersect_lanes(&p, rays, lanes, active, best_t);
+                let leaf = self.leaf_rows.leaf(node);
+                // The rows of the permuted axes, found once per leaf.
+                let [rows_x, rows_y, rows_z] = p.permutation.map(|axis| leaf.coordinate_rows(axis));
+                for k in 0..leaf.len() {
+                    let vertices = |[a, b, c]: [&[f32]; 3]| [a[k], b[k], c[k]];
+                    let coordinates = [vertices(rows_x), vertices(rows_y), vertices(rows_z)];
+                    let hits = intersect_lanes(&p, rays, coordinates, leaf, k, active, best_t);
                     for lane in hits.valid.set_lanes() {
                         let t = hits.t.to_array()[lane];
+                        // The mesh index is read on a hit only: it is another row, often
+                        // another cache line.
+                        let tri = leaf.index(k);
                         if ANY_HIT || Hit::beats(t, tri, &best[lane]) {
                             let inv = 1.0 / hits.det.to_array()[lane];
                             let (u, v) = (hits.v.to_array()[lane] * inv, hits.w.to_array()[lane] * inv);
@@ -571,24 +578,28 @@ struct LaneHits<L, M> {
 
 /// The watertight test of [`PreparedRay::intersect`](crate::geometry::PreparedRay::intersect)
 /// for the rays of a packet, in the same operations and order, so each lane's result is
-/// bit-identical to the single-ray test. Only lanes in `active` can hit; `tmax` is each lane's
-/// closest hit so far. `rays` are the packet's rays, for the rare lanes decided in f64.
+/// bit-identical to the single-ray test, on triangle `k` of `leaf`, whose coordinates along
+/// the axes `kx`, `ky`, `kz` of the permutation are `x`, `y`, `z` (one per vertex). Only lanes
+/// in `active` can hit; `tmax` is each lane's closest hit so far. `rays` are the packet's rays,
+/// for the rare lanes decided in f64.
 #[inline(always)]
 fn intersect_lanes<const N: usize, L: Lanes<N>>(
     p: &PacketRays<L>,
     rays: &[Ray; N],
-    tri: &TriangleLanes,
+    [x, y, z]: [[f32; 3]; 3],
+    leaf: Leaf<'_>,
+    k: usize,
     active: L::Mask,
     tmax: L,
 ) -> LaneHits<L, L::Mask> {
     let [kx, ky, kz] = p.permutation;
     let [sx, sy, sz] = p.shear;
     let zero = L::splat(0.0);
-    // Vertex `vertex`'s coordinate `k` relative to each ray's origin.
-    let rel = |vertex: usize, k: usize| L::splat(tri.coordinate(k)[vertex]) - p.origin[k];
-    let (a_z, b_z, c_z) = (rel(0, kz), rel(1, kz), rel(2, kz));
-    let (a_x, b_x, c_x) = (rel(0, kx), rel(1, kx), rel(2, kx));
-    let (a_y, b_y, c_y) = (rel(0, ky), rel(1, ky), rel(2, ky));
+    // The permuted coordinates of the three vertices, relative to each ray's origin.
+    let rel = |values: [f32; 3], axis: usize| values.map(|c| L::splat(c) - p.origin[axis]);
+    let [a_z, b_z, c_z] = rel(z, kz);
+    let [a_x, b_x, c_x] = rel(x, kx);
+    let [a_y, b_y, c_y] = rel(y, ky);
     let ax = a_x - sx * a_z;
     let ay = a_y - sy * a_z;
     let bx = b_x - sx * b_z;
@@ -629,7 +640,14 @@ fn intersect_lanes<const N: usize, L: Lanes<N>>(
                 v: hits.v.to_array(),
                 w: hits.w.to_array(),
             };
-            redo_undecided_lanes(rays, p.permutation, &tri.triangle(), undecided, &tmax.to_array(), &mut answers);
+            redo_undecided_lanes(
+                rays,
+                p.permutation,
+                &leaf.lanes(k).triangle(),
+                undecided,
+                &tmax.to_array(),
+                &mut answers,
+            );
             hits = LaneHits {
                 valid: L::Mask::from_bits(answers.valid),
                 t: L::from_array(answers.t),

@@ -55,7 +55,7 @@ impl KdTree {
             memory_bytes: self.nodes.len() * std::mem::size_of::<Node>()
                 + self.bounds.len() * std::mem::size_of::<Aabb>()
                 + self.indices.len() * std::mem::size_of::<u32>()
-                + self.leaf_triangles.len() * std::mem::size_of::<super::LeafTriangle>(),
+                + self.leaf_rows.bytes(),
             build_s: self.build_seconds,
         };
         let mut depth_sum = 0u64;

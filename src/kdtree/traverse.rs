@@ -10,7 +10,8 @@
 //! for rays that pass within an ulp of a split. Direction components of ±0 are handled by
 //! looking at the origin's side of the plane.
 
-use super::{KdTree, LeafTriangle, MAX_LEVELS, Node, isa};
+use super::leaf::{Leaf, test_leaf};
+use super::{KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 use std::mem::MaybeUninit;
 
@@ -294,10 +295,12 @@ impl Walk {
                 return true;
             }
         } else {
-            let leaf = &tree.leaf_triangles[node.triangle_range()];
+            let leaf = tree.leaf_rows.leaf(node);
             rec.visit(self.node);
             rec.tests(leaf.len() as u32);
-            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best) {
+            // Four at a time in both copies: sixteen at a time made single rays slower (one
+            // thread, 150,000 rays: up to 1.1x on camera rays).
+            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best, false) {
                 return false;
             }
         }
@@ -390,14 +393,14 @@ impl Walk {
         let node: Node = unsafe { *tree.nodes.get_unchecked(self.node as usize) };
         if node.is_leaf() {
             // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
-            let leaf = if self.t0 <= self.best_t { &tree.leaf_triangles[node.triangle_range()] } else { &[] };
+            let leaf = if self.t0 <= self.best_t { tree.leaf_rows.leaf(node) } else { Leaf::EMPTY };
             if self.leaf_stage == 0 && !leaf.is_empty() {
-                prefetch_all(leaf);
+                prefetch_all(leaf.values());
                 self.leaf_stage = 1;
                 return true;
             }
             self.leaf_stage = 0;
-            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best) {
+            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best, false) {
                 return false;
             }
             self.stack_len -= 1;
@@ -448,35 +451,6 @@ impl Walk {
         self.stack_len -= (!goes_on) as usize;
         self.node != DONE
     }
-}
-
-/// Tests `ray` against the triangles of a leaf, in order, for hits with `tmin <= t <= best_t`:
-/// the closest goes to `best` and `best_t` (ties to the lowest index). With `ANY_HIT` the first
-/// hit goes to `best` and the answer is true: the walk is over. Every walk (single ray,
-/// interleaved, lanes) tests its leaves here.
-#[inline(always)]
-pub(super) fn test_leaf<const ANY_HIT: bool>(
-    ray: &PreparedRay,
-    leaf: &[LeafTriangle],
-    tmin: f32,
-    best_t: &mut f32,
-    best: &mut Option<Hit>,
-) -> bool {
-    for triangle in leaf {
-        let Some(h) = ray.intersect_lanes(&triangle.lanes, tmin, *best_t) else {
-            continue;
-        };
-        let hit = Hit { triangle: triangle.index, t: h.t, u: h.u, v: h.v };
-        if ANY_HIT {
-            *best = Some(hit);
-            return true;
-        }
-        if Hit::beats(h.t, hit.triangle, best) {
-            *best_t = h.t;
-            *best = Some(hit);
-        }
-    }
-    false
 }
 
 /// The children needed, as `(left, right)`, by a ray whose distance to the split plane is not

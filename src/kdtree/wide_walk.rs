@@ -6,7 +6,7 @@
 //! Here each lane holds one walk and a round advances every lane at an internal node by one
 //! node with vector instructions: the sixteen nodes are gathered, the child choice is computed
 //! in the lanes, the far children are scattered to per-lane stacks and the popped entries
-//! gathered back. Lanes at a leaf are handled one by one with the scalar triangle test: a lane
+//! gathered back. Lanes at a leaf are handled one by one, sixteen triangles at a time (`leaf.rs`): a lane
 //! that reaches a leaf asks for its triangles in that round and tests them in the next, so that
 //! the load overlaps with the other lanes' steps. A lane whose walk ends takes the next ray.
 //!
@@ -39,7 +39,8 @@
 
 use super::KdTree;
 use super::lanes::set_bits;
-use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_all, test_leaf, unsplit_sides};
+use super::leaf::{Leaf, test_leaf};
+use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_all, unsplit_sides};
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
@@ -165,7 +166,7 @@ impl KdTree {
         let arriving = leaf & !w.staged;
         for lane in set_bits(arriving as u32) {
             let node = self.nodes[w.node.0[lane] as usize];
-            prefetch_all(&self.leaf_triangles[node.triangle_range()]);
+            prefetch_all(self.leaf_rows.leaf(node).values());
         }
         for lane in set_bits((leaf & !arriving) as u32) {
             self.leaf_lane::<ANY_HIT>(w, lane);
@@ -321,9 +322,9 @@ impl KdTree {
     fn leaf_lane<const ANY_HIT: bool>(&self, w: &mut Walks, lane: usize) {
         let node = self.nodes[w.node.0[lane] as usize];
         // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
-        let leaf = if w.t0.0[lane] <= w.best_t.0[lane] { &self.leaf_triangles[node.triangle_range()] } else { &[] };
+        let leaf = if w.t0.0[lane] <= w.best_t.0[lane] { self.leaf_rows.leaf(node) } else { Leaf::EMPTY };
         let (best_t, best) = (&mut w.best_t.0[lane], &mut w.best[lane]);
-        if test_leaf::<ANY_HIT>(&w.prepared[lane], leaf, w.tmin.0[lane], best_t, best) {
+        if test_leaf::<ANY_HIT>(&w.prepared[lane], leaf, w.tmin.0[lane], best_t, best, true) {
             // The pop below then reaches the bottom entry: the walk is over.
             w.stack_len.0[lane] = 1;
         }
