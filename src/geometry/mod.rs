@@ -11,6 +11,8 @@ pub use glam::Vec3;
 pub use ray::{Hit, Ray};
 pub(crate) use triangle::axis_permutation;
 #[cfg(test)]
+pub(crate) use triangle::test_coordinates;
+#[cfg(test)]
 pub(crate) use triangle::undecided_in_f32;
 pub(crate) use triangle::{DET_ERROR, edge_in_f64, intersect_in_f64};
 pub use triangle::{PreparedRay, Triangle, TriangleHit, TriangleLanes};

@@ -598,6 +598,18 @@ pub(crate) fn intersect_in_f64(
     Some(TriangleHit { t, u: (v / det) as f32, v: (w / det) as f32 })
 }
 
+/// Seeded coordinates for the tests that compare triangle tests bit for bit: uniform in
+/// [-2, 2), snapped to a grid of quarters half the time, so that rays meet vertices and edges
+/// exactly and edge functions come out zero.
+#[cfg(test)]
+pub(crate) fn test_coordinates(mut seed: u64) -> impl FnMut() -> f32 {
+    move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let x = ((seed >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0;
+        if seed & 1 == 0 { (x * 4.0).round() / 4.0 } else { x }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -667,14 +679,7 @@ mod tests {
 
     #[test]
     fn the_lane_test_answers_as_the_scalar_test_bit_for_bit() {
-        let mut seed = 7u64;
-        // Uniform in [-2, 2), snapped to a coarse grid half the time, so that rays meet
-        // vertices and edges exactly and edge functions come out zero.
-        let mut next = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            let x = ((seed >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0;
-            if seed & 1 == 0 { (x * 4.0).round() / 4.0 } else { x }
-        };
+        let mut next = test_coordinates(7);
         let bits = |h: Option<TriangleHit>| h.map(|h| [h.t.to_bits(), h.u.to_bits(), h.v.to_bits()]);
         let mut hits = 0;
         for i in 0..200_000 {

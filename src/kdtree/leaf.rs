@@ -332,12 +332,7 @@ mod tests {
     /// that the determinant is undecided in f32.
     #[test]
     fn both_widths_answer_as_one_triangle_after_another_bit_for_bit() {
-        let mut seed = 11u64;
-        let mut next = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            let x = ((seed >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0;
-            if seed & 1 == 0 { (x * 4.0).round() / 4.0 } else { x }
-        };
+        let mut next = crate::geometry::test_coordinates(11);
         let bits = |h: &Option<Hit>| h.map(|h| [h.triangle, h.t.to_bits(), h.u.to_bits(), h.v.to_bits()]);
         let (mut hits, mut tested) = (0, 0);
         for i in 0..20_000 {
