@@ -350,7 +350,9 @@ impl PreparedRay {
 
     /// A prepared ray from parts computed elsewhere: the batch's sixteen-lane set-up computes
     /// the permutation and shear of [`PreparedRay::new`] for sixteen rays at once, with the same
-    /// operations, and must pass what `new` would compute for `origin` and `direction`.
+    /// operations, and must pass what `new` would compute for `origin` and `direction`. (That
+    /// set-up is x86-64 only.)
+    #[cfg(target_arch = "x86_64")]
     #[inline(always)]
     pub(crate) fn from_parts(origin: Vec3, direction: Vec3, [kx, ky, kz]: [usize; 3], [sx, sy, sz]: [f32; 3]) -> Self {
         debug_assert_eq!([kx, ky, kz], axis_permutation(direction));
