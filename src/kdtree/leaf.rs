@@ -211,6 +211,10 @@ fn test_leaf_in<const ANY_HIT: bool, const N: usize, L: Lanes<N>>(
             continue;
         };
         let lanes = block.hits | block.left;
+        if !lanes.any() {
+            // Lanes inside but beyond the range: nothing to take.
+            continue;
+        }
         let (t, det, v, w) = (block.t.to_array(), block.det.to_array(), block.v.to_array(), block.w.to_array());
         // In the leaf's order, the block's hits with those the one-triangle test decides.
         for lane in lanes.set_lanes() {

@@ -121,7 +121,7 @@ const TIMED_MIN_RAYS: usize = 64;
 /// its own: on this project's machine (one thread) the scalar walks in turn were 1.81x faster
 /// than one ray at a time on the dragon's diffuse rays and 0.85x as fast on Sponza's diffuse
 /// rays, whose short walks stay in the cache; the AVX-512 lanes of `wide_walk.rs` were 0.94x
-/// as fast there until they set up their rays sixteen at a time (now 1.21x-2.30x faster on
+/// as fast there until they set up their rays sixteen at a time (now 1.28x-2.51x faster on
 /// every scattered kind measured), and which side a batch falls on depends on the machine as
 /// much as on the scene. Both ways give the same
 /// answers, bit for bit, so the choice changes only the speed.
