@@ -1,6 +1,8 @@
 //! The SIMD lanes a packet runs in: four in glam's [`Vec4`] (SSE on x86-64, which every
 //! processor of the architecture has), and sixteen in an AVX-512 register for the batch loops'
-//! AVX-512 copy (see `isa.rs`), where one node step then serves sixteen coherent rays.
+//! AVX-512 copy (see `isa.rs`), where one node step then serves sixteen coherent rays. The
+//! leaf test (`leaf.rs`) runs in them too, one triangle per lane, and single rays' leaf test
+//! in the AVX-512 copy in eight lanes of a 256-bit register.
 //!
 //! Both types give every lane the IEEE operation the single-ray path performs on its own
 //! numbers (no fused multiply-add, the same minimum and maximum on NaN), so that a packet of
@@ -186,165 +188,207 @@ impl LaneMask for BVec4A {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub(super) use avx512::F32x16;
-#[cfg(all(test, target_arch = "x86_64"))]
-use avx512::Mask16;
+pub(super) use avx512::{F32x8, F32x16};
 
-/// Sixteen lanes of AVX-512. Only the AVX-512 copy of the batch loops uses these types, and
-/// that copy runs only on processors with the features (`isa::use_avx512`); each method is
-/// inlined into it, where the intrinsics compile to single instructions.
+/// Sixteen and eight lanes of AVX-512 (the eight in 256-bit registers, with AVX-512VL's mask
+/// registers). Only the AVX-512 copies of the query loops use these types, and those copies
+/// run only on processors with the features (`isa::use_avx512`); each method is inlined into
+/// them, where the intrinsics compile to single instructions.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use super::{LaneMask, Lanes};
     use std::arch::x86_64::*;
     use std::ops::{Add, BitAnd, BitAndAssign, BitOr, BitOrAssign, Div, Mul, Not, Sub};
 
-    /// Sixteen floats in a ZMM register.
-    #[derive(Clone, Copy)]
-    pub(in crate::kdtree) struct F32x16(__m512);
+    // SAFETY (every `unsafe` block the macro writes): these intrinsics need AVX-512F and VL,
+    // which the processor has whenever these types are used; they only read and write their
+    // arguments, and a masked load reads only the lanes of its mask (the caller of
+    // `load_masked` guarantees those are readable).
 
-    /// Sixteen lane flags in a mask register.
-    #[derive(Clone, Copy)]
-    pub(in crate::kdtree) struct Mask16(__mmask16);
+    /// One width: the float type and its mask type, their registers, and the intrinsics, which
+    /// differ between the widths by their prefix only (except the absolute value).
+    macro_rules! avx512_lanes {
+        (
+            $doc:literal, $lanes:ident, $mask_doc:literal, $mask:ident, $n:literal, $reg:ty, $kreg:ty, $bits:ty,
+            add $add:ident, sub $sub:ident, mul $mul:ident, div $div:ident, set1 $set1:ident,
+            loadu $loadu:ident, storeu $storeu:ident, min $min:ident, max $max:ident,
+            blend $blend:ident, cmp $cmp:ident, maskz_loadu $maskz_loadu:ident,
+            abs |$x:ident| $abs:expr
+        ) => {
+            #[doc = $doc]
+            #[derive(Clone, Copy)]
+            pub(in crate::kdtree) struct $lanes($reg);
 
-    // SAFETY (every `unsafe` block below): these intrinsics need AVX-512F, which the processor
-    // has whenever these types are used (see the module documentation); they only read and
-    // write their arguments.
+            #[doc = $mask_doc]
+            #[derive(Clone, Copy)]
+            pub(in crate::kdtree) struct $mask($kreg);
 
-    macro_rules! binary_op {
-        ($trait:ident, $method:ident, $intrinsic:ident) => {
-            impl $trait for F32x16 {
-                type Output = F32x16;
+            impl Add for $lanes {
+                type Output = $lanes;
                 #[inline(always)]
-                fn $method(self, other: F32x16) -> F32x16 {
-                    F32x16(unsafe { $intrinsic(self.0, other.0) })
+                fn add(self, other: $lanes) -> $lanes {
+                    $lanes(unsafe { $add(self.0, other.0) })
+                }
+            }
+            impl Sub for $lanes {
+                type Output = $lanes;
+                #[inline(always)]
+                fn sub(self, other: $lanes) -> $lanes {
+                    $lanes(unsafe { $sub(self.0, other.0) })
+                }
+            }
+            impl Mul for $lanes {
+                type Output = $lanes;
+                #[inline(always)]
+                fn mul(self, other: $lanes) -> $lanes {
+                    $lanes(unsafe { $mul(self.0, other.0) })
+                }
+            }
+            impl Div for $lanes {
+                type Output = $lanes;
+                #[inline(always)]
+                fn div(self, other: $lanes) -> $lanes {
+                    $lanes(unsafe { $div(self.0, other.0) })
+                }
+            }
+
+            impl Lanes<$n> for $lanes {
+                type Mask = $mask;
+
+                #[inline(always)]
+                fn splat(x: f32) -> $lanes {
+                    $lanes(unsafe { $set1(x) })
+                }
+                #[inline(always)]
+                fn from_array(values: [f32; $n]) -> $lanes {
+                    $lanes(unsafe { $loadu(values.as_ptr()) })
+                }
+                #[inline(always)]
+                fn to_array(self) -> [f32; $n] {
+                    let mut values = [0.0; $n];
+                    unsafe { $storeu(values.as_mut_ptr(), self.0) };
+                    values
+                }
+                #[inline(always)]
+                fn abs(self) -> $lanes {
+                    let $x = self.0;
+                    $lanes(unsafe { $abs })
+                }
+                #[inline(always)]
+                fn min(self, other: $lanes) -> $lanes {
+                    // VMINPS returns its second operand when either is NaN, as MINPS does.
+                    $lanes(unsafe { $min(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn max(self, other: $lanes) -> $lanes {
+                    $lanes(unsafe { $max(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn select(mask: $mask, a: $lanes, b: $lanes) -> $lanes {
+                    $lanes(unsafe { $blend(mask.0, b.0, a.0) })
+                }
+                #[inline(always)]
+                fn cmplt(self, other: $lanes) -> $mask {
+                    $mask(unsafe { $cmp::<_CMP_LT_OQ>(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn cmple(self, other: $lanes) -> $mask {
+                    $mask(unsafe { $cmp::<_CMP_LE_OQ>(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn cmpgt(self, other: $lanes) -> $mask {
+                    $mask(unsafe { $cmp::<_CMP_GT_OQ>(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn cmpge(self, other: $lanes) -> $mask {
+                    $mask(unsafe { $cmp::<_CMP_GE_OQ>(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn cmpeq(self, other: $lanes) -> $mask {
+                    $mask(unsafe { $cmp::<_CMP_EQ_OQ>(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn cmpne(self, other: $lanes) -> $mask {
+                    // Unordered, like SSE's CMPNEQPS: true when either lane is NaN.
+                    $mask(unsafe { $cmp::<_CMP_NEQ_UQ>(self.0, other.0) })
+                }
+                #[inline(always)]
+                fn lanes_below(count: usize) -> $mask {
+                    $mask(if count >= $n { <$bits>::MAX } else { (1 << count) - 1 })
+                }
+                #[inline(always)]
+                unsafe fn load_masked(values: *const f32, mask: $mask) -> $lanes {
+                    $lanes(unsafe { $maskz_loadu(mask.0, values) })
+                }
+            }
+
+            impl BitAnd for $mask {
+                type Output = $mask;
+                #[inline(always)]
+                fn bitand(self, other: $mask) -> $mask {
+                    $mask(self.0 & other.0)
+                }
+            }
+            impl BitOr for $mask {
+                type Output = $mask;
+                #[inline(always)]
+                fn bitor(self, other: $mask) -> $mask {
+                    $mask(self.0 | other.0)
+                }
+            }
+            impl Not for $mask {
+                type Output = $mask;
+                #[inline(always)]
+                fn not(self) -> $mask {
+                    $mask(!self.0)
+                }
+            }
+            impl BitAndAssign for $mask {
+                #[inline(always)]
+                fn bitand_assign(&mut self, other: $mask) {
+                    self.0 &= other.0;
+                }
+            }
+            impl BitOrAssign for $mask {
+                #[inline(always)]
+                fn bitor_assign(&mut self, other: $mask) {
+                    self.0 |= other.0;
+                }
+            }
+
+            impl LaneMask for $mask {
+                const NONE: $mask = $mask(0);
+                const ALL: $mask = $mask(<$bits>::MAX);
+
+                #[inline(always)]
+                fn bits(self) -> u32 {
+                    self.0 as u32
+                }
+                #[inline(always)]
+                fn from_bits(bits: u32) -> $mask {
+                    $mask(bits as $bits)
                 }
             }
         };
     }
-    binary_op!(Add, add, _mm512_add_ps);
-    binary_op!(Sub, sub, _mm512_sub_ps);
-    binary_op!(Mul, mul, _mm512_mul_ps);
-    binary_op!(Div, div, _mm512_div_ps);
 
-    impl Lanes<16> for F32x16 {
-        type Mask = Mask16;
-
-        #[inline(always)]
-        fn splat(x: f32) -> F32x16 {
-            F32x16(unsafe { _mm512_set1_ps(x) })
-        }
-        #[inline(always)]
-        fn from_array(values: [f32; 16]) -> F32x16 {
-            F32x16(unsafe { _mm512_loadu_ps(values.as_ptr()) })
-        }
-        #[inline(always)]
-        fn to_array(self) -> [f32; 16] {
-            let mut values = [0.0; 16];
-            unsafe { _mm512_storeu_ps(values.as_mut_ptr(), self.0) };
-            values
-        }
-        #[inline(always)]
-        fn abs(self) -> F32x16 {
-            F32x16(unsafe { _mm512_abs_ps(self.0) })
-        }
-        #[inline(always)]
-        fn min(self, other: F32x16) -> F32x16 {
-            // VMINPS returns its second operand when either is NaN, as MINPS does.
-            F32x16(unsafe { _mm512_min_ps(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn max(self, other: F32x16) -> F32x16 {
-            F32x16(unsafe { _mm512_max_ps(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn select(mask: Mask16, a: F32x16, b: F32x16) -> F32x16 {
-            F32x16(unsafe { _mm512_mask_blend_ps(mask.0, b.0, a.0) })
-        }
-        #[inline(always)]
-        fn cmplt(self, other: F32x16) -> Mask16 {
-            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_LT_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn cmple(self, other: F32x16) -> Mask16 {
-            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_LE_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn cmpgt(self, other: F32x16) -> Mask16 {
-            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_GT_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn cmpge(self, other: F32x16) -> Mask16 {
-            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn cmpeq(self, other: F32x16) -> Mask16 {
-            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn cmpne(self, other: F32x16) -> Mask16 {
-            // Unordered, like SSE's CMPNEQPS: true when either lane is NaN.
-            Mask16(unsafe { _mm512_cmp_ps_mask::<_CMP_NEQ_UQ>(self.0, other.0) })
-        }
-        #[inline(always)]
-        fn lanes_below(count: usize) -> Mask16 {
-            Mask16(if count >= 16 { u16::MAX } else { (1u16 << count) - 1 })
-        }
-        #[inline(always)]
-        unsafe fn load_masked(values: *const f32, mask: Mask16) -> F32x16 {
-            // SAFETY: a masked load reads only the lanes of the mask (the others fault on
-            // nothing), which the caller guarantees are readable.
-            F32x16(unsafe { _mm512_maskz_loadu_ps(mask.0, values) })
-        }
-    }
-
-    impl BitAnd for Mask16 {
-        type Output = Mask16;
-        #[inline(always)]
-        fn bitand(self, other: Mask16) -> Mask16 {
-            Mask16(self.0 & other.0)
-        }
-    }
-    impl BitOr for Mask16 {
-        type Output = Mask16;
-        #[inline(always)]
-        fn bitor(self, other: Mask16) -> Mask16 {
-            Mask16(self.0 | other.0)
-        }
-    }
-    impl Not for Mask16 {
-        type Output = Mask16;
-        #[inline(always)]
-        fn not(self) -> Mask16 {
-            Mask16(!self.0)
-        }
-    }
-    impl BitAndAssign for Mask16 {
-        #[inline(always)]
-        fn bitand_assign(&mut self, other: Mask16) {
-            self.0 &= other.0;
-        }
-    }
-    impl BitOrAssign for Mask16 {
-        #[inline(always)]
-        fn bitor_assign(&mut self, other: Mask16) {
-            self.0 |= other.0;
-        }
-    }
-
-    impl LaneMask for Mask16 {
-        const NONE: Mask16 = Mask16(0);
-        const ALL: Mask16 = Mask16(u16::MAX);
-
-        #[inline(always)]
-        fn bits(self) -> u32 {
-            self.0 as u32
-        }
-        #[inline(always)]
-        fn from_bits(bits: u32) -> Mask16 {
-            Mask16(bits as u16)
-        }
-    }
+    avx512_lanes!(
+        "Sixteen floats in a ZMM register.", F32x16, "Sixteen lane flags in a mask register.", Mask16, 16,
+        __m512, __mmask16, u16,
+        add _mm512_add_ps, sub _mm512_sub_ps, mul _mm512_mul_ps, div _mm512_div_ps, set1 _mm512_set1_ps,
+        loadu _mm512_loadu_ps, storeu _mm512_storeu_ps, min _mm512_min_ps, max _mm512_max_ps,
+        blend _mm512_mask_blend_ps, cmp _mm512_cmp_ps_mask, maskz_loadu _mm512_maskz_loadu_ps,
+        abs |x| _mm512_abs_ps(x)
+    );
+    avx512_lanes!(
+        "Eight floats in a YMM register.", F32x8, "Eight lane flags in a mask register.", Mask8, 8,
+        __m256, __mmask8, u8,
+        add _mm256_add_ps, sub _mm256_sub_ps, mul _mm256_mul_ps, div _mm256_div_ps, set1 _mm256_set1_ps,
+        loadu _mm256_loadu_ps, storeu _mm256_storeu_ps, min _mm256_min_ps, max _mm256_max_ps,
+        blend _mm256_mask_blend_ps, cmp _mm256_cmp_ps_mask, maskz_loadu _mm256_maskz_loadu_ps,
+        // No 256-bit absolute value: clear the sign bit, as `_mm512_abs_ps` and glam's do.
+        abs |x| _mm256_and_ps(x, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX)))
+    );
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
@@ -361,13 +405,13 @@ mod tests {
         ]
     }
 
-    /// Every operation of [`F32x16`] against [`Vec4`]'s on the same numbers, bit for bit, four
-    /// lanes at a time.
-    #[target_feature(enable = "avx512f")]
-    fn compare(a: [f32; 16], b: [f32; 16], select: u32) -> Result<(), TestCaseError> {
-        let (wa, wb) = (F32x16::from_array(a), F32x16::from_array(b));
-        let mask = Mask16::from_bits(select);
-        let wide: [(&str, [f32; 16]); 8] = [
+    /// Every operation of the `N` lanes of `L` against [`Vec4`]'s on the same numbers, bit for
+    /// bit, four lanes at a time.
+    #[target_feature(enable = "avx512f,avx512vl")]
+    fn compare<const N: usize, L: Lanes<N>>(a: [f32; N], b: [f32; N], select: u32) -> Result<(), TestCaseError> {
+        let (wa, wb) = (L::from_array(a), L::from_array(b));
+        let mask = L::Mask::from_bits(select);
+        let wide: [(&str, [f32; N]); 8] = [
             ("add", (wa + wb).to_array()),
             ("sub", (wa - wb).to_array()),
             ("mul", (wa * wb).to_array()),
@@ -375,10 +419,10 @@ mod tests {
             ("abs", wa.abs().to_array()),
             ("min", wa.min(wb).to_array()),
             ("max", wa.max(wb).to_array()),
-            ("select", F32x16::select(mask, wa, wb).to_array()),
+            ("select", L::select(mask, wa, wb).to_array()),
         ];
         let flags = [wa.cmplt(wb), wa.cmple(wb), wa.cmpgt(wb), wa.cmpge(wb), wa.cmpeq(wb), wa.cmpne(wb)];
-        for quarter in 0..4 {
+        for quarter in 0..N / 4 {
             let lanes = quarter * 4..quarter * 4 + 4;
             let (na, nb) = (Vec4::from_slice(&a[lanes.clone()]), Vec4::from_slice(&b[lanes.clone()]));
             let narrow_mask = BVec4A::from_bits(select >> lanes.start);
@@ -411,9 +455,21 @@ mod tests {
             b in prop::array::uniform16(value()),
             select in any::<u16>(),
         ) {
-            if is_x86_feature_detected!("avx512f") {
-                // SAFETY: the processor has AVX-512F.
-                unsafe { compare(a, b, select as u32)? };
+            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") {
+                // SAFETY: the processor has AVX-512F and VL.
+                unsafe { compare::<16, F32x16>(a, b, select as u32)? };
+            }
+        }
+
+        #[test]
+        fn eight_lanes_compute_what_four_lanes_do(
+            a in prop::array::uniform8(value()),
+            b in prop::array::uniform8(value()),
+            select in any::<u8>(),
+        ) {
+            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") {
+                // SAFETY: the processor has AVX-512F and VL.
+                unsafe { compare::<8, F32x8>(a, b, select as u32)? };
             }
         }
     }

@@ -6,8 +6,9 @@
 //! [`TriangleLanes`] order (the x of vertices `a`, `b`, `c`, then their y, then their z), then
 //! the mesh indices (as the bits of f32 values). One coordinate of consecutive triangles is
 //! then one run of memory, so one load brings it into SIMD lanes, one triangle per lane: four
-//! lanes for single rays (both copies of the query loops) and the baseline copy's interleaved
-//! walks, sixteen (one masked load) for the AVX-512 lane walks, where most leaves are then one
+//! lanes for the interleaved walks and the baseline copy's single rays, eight (one masked
+//! load, four for leaves of up to four triangles) for single rays in the AVX-512 copy, sixteen
+//! for the AVX-512 lane walks, where most leaves are then one
 //! block (at the default cost a leaf those walks reach holds 8 to 16 triangles on the scanned
 //! meshes). Packets test one triangle at a time against their rays and read its coordinates
 //! from the rows. A leaf is still one run of 40 bytes per entry, and its mesh indices are in
@@ -170,12 +171,26 @@ impl<'a> Leaf<'a> {
     }
 }
 
+/// How many triangles [`test_leaf`] tests at a time. The wider two only where
+/// [`use_avx512`](super::isa::use_avx512) is (the AVX-512 copies).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code, reason = "the wider tests are x86-64 only"))]
+pub(super) enum LeafWidth {
+    /// Four lanes of SSE: both copies' interleaved walks, and single rays in the baseline copy.
+    Four,
+    /// Eight lanes of AVX-512VL for leaves of more than four triangles, four for smaller ones:
+    /// single rays in the AVX-512 copy.
+    Eight,
+    /// Sixteen lanes of AVX-512: the lane walks (`wide_walk.rs`).
+    Sixteen,
+}
+
 /// Tests `ray` against the triangles of `leaf` for hits with `tmin <= t <= best_t`: the closest
 /// goes to `best` and `best_t` (ties to the lowest index). With `ANY_HIT` the first hit in the
-/// leaf's order goes to `best` and the answer is true: the walk is over. `wide` (only where
-/// [`use_avx512`](super::isa::use_avx512) is, in the AVX-512 copies) tests sixteen triangles
-/// at a time, otherwise four. The answers are those of testing one triangle after another in
-/// the leaf's order. Every walk (single ray, interleaved, lanes) tests its leaves here.
+/// leaf's order goes to `best` and the answer is true: the walk is over. `width` says how many
+/// triangles a block tests at a time. The answers are those of testing one triangle after
+/// another in the leaf's order, at every width. Every walk (single ray, interleaved, lanes)
+/// tests its leaves here.
 #[inline(always)]
 pub(super) fn test_leaf<const ANY_HIT: bool>(
     ray: &PreparedRay,
@@ -183,13 +198,17 @@ pub(super) fn test_leaf<const ANY_HIT: bool>(
     tmin: f32,
     best_t: &mut f32,
     best: &mut Option<Hit>,
-    wide: bool,
+    width: LeafWidth,
 ) -> bool {
     #[cfg(target_arch = "x86_64")]
-    if wide {
-        return test_leaf_in::<ANY_HIT, 16, super::lanes::F32x16>(ray, leaf, tmin, best_t, best);
+    match width {
+        LeafWidth::Sixteen => return test_leaf_in::<ANY_HIT, 16, super::lanes::F32x16>(ray, leaf, tmin, best_t, best),
+        LeafWidth::Eight if leaf.n > 4 => {
+            return test_leaf_in::<ANY_HIT, 8, super::lanes::F32x8>(ray, leaf, tmin, best_t, best);
+        }
+        LeafWidth::Eight | LeafWidth::Four => {}
     }
-    let _ = wide;
+    let _ = width;
     test_leaf_in::<ANY_HIT, 4, Vec4>(ray, leaf, tmin, best_t, best)
 }
 
@@ -335,7 +354,7 @@ mod tests {
     /// meet vertices and edges exactly and edge functions come out zero, and triangles so thin
     /// that the determinant is undecided in f32.
     #[test]
-    fn both_widths_answer_as_one_triangle_after_another_bit_for_bit() {
+    fn every_width_answers_as_one_triangle_after_another_bit_for_bit() {
         let mut next = crate::geometry::test_coordinates(11);
         let bits = |h: &Option<Hit>| h.map(|h| [h.triangle, h.t.to_bits(), h.u.to_bits(), h.v.to_bits()]);
         let (mut hits, mut tested) = (0, 0);
@@ -387,19 +406,19 @@ mod tests {
                         }
                     }
                 }
-                let mut widths = vec![false];
+                let mut widths = vec![LeafWidth::Four];
                 #[cfg(target_arch = "x86_64")]
                 if super::super::isa::avx512_supported() {
-                    widths.push(true);
+                    widths.extend([LeafWidth::Eight, LeafWidth::Sixteen]);
                 }
-                for wide in widths {
+                for width in widths {
                     let (mut t, mut got) = (tmax, None);
                     let stopped = if any_hit {
-                        test_leaf::<true>(&ray, rows.leaf(nodes[1]), tmin, &mut t, &mut got, wide)
+                        test_leaf::<true>(&ray, rows.leaf(nodes[1]), tmin, &mut t, &mut got, width)
                     } else {
-                        test_leaf::<false>(&ray, rows.leaf(nodes[1]), tmin, &mut t, &mut got, wide)
+                        test_leaf::<false>(&ray, rows.leaf(nodes[1]), tmin, &mut t, &mut got, width)
                     };
-                    assert_eq!(bits(&got), bits(&expected), "ray {i}, wide {wide}, any-hit {any_hit}");
+                    assert_eq!(bits(&got), bits(&expected), "ray {i}, width {width:?}, any-hit {any_hit}");
                     assert_eq!(stopped, any_hit && expected.is_some());
                     tested += 1;
                 }

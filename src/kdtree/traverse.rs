@@ -10,7 +10,7 @@
 //! for rays that pass within an ulp of a split. Direction components of ±0 are handled by
 //! looking at the origin's side of the plane.
 
-use super::leaf::{Leaf, test_leaf};
+use super::leaf::{Leaf, LeafWidth, test_leaf};
 use super::{KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 use std::mem::MaybeUninit;
@@ -298,9 +298,20 @@ impl Walk {
             let leaf = tree.leaf_rows.leaf(node);
             rec.visit(self.node);
             rec.tests(leaf.len() as u32);
-            // Four at a time in both copies: sixteen at a time made single rays slower (one
-            // thread, 150,000 rays: up to 1.1x on camera rays).
-            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best, false) {
+            // Eight at a time with AVX-512 (four for leaves of up to four triangles), against
+            // four at a time, one thread, 100,000 rays, the two alternating pass by pass, two
+            // runs: the bunny's diffuse rays 0.95-0.98 of the time, Sponza's random rays 0.95,
+            // the conference room's 0.96, the others 0.94-1.02. Sixteen at a time was slower
+            // (up to 1.1x the time on camera rays); sixteen for leaves of more than eight
+            // mixed (bunny diffuse 0.92-0.94, bunny random 1.02, the dragon 0.98-1.04).
+            if test_leaf::<ANY_HIT>(
+                &self.prepared,
+                leaf,
+                self.tmin,
+                &mut self.best_t,
+                &mut self.best,
+                single_ray_width(),
+            ) {
                 return false;
             }
         }
@@ -400,7 +411,8 @@ impl Walk {
                 return true;
             }
             self.leaf_stage = 0;
-            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best, false) {
+            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best, LeafWidth::Four)
+            {
                 return false;
             }
             self.stack_len -= 1;
@@ -489,4 +501,15 @@ fn prefetch_address(p: *const u8) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
+}
+
+/// The leaf test's width for single rays: eight lanes in the AVX-512 copy (outside tests,
+/// the only copy that runs while [`isa::use_avx512`] is true), four in the baseline copy.
+#[inline(always)]
+fn single_ray_width() -> LeafWidth {
+    #[cfg(target_arch = "x86_64")]
+    if isa::use_avx512() {
+        return LeafWidth::Eight;
+    }
+    LeafWidth::Four
 }

@@ -39,7 +39,7 @@
 
 use super::KdTree;
 use super::lanes::set_bits;
-use super::leaf::{Leaf, test_leaf};
+use super::leaf::{Leaf, LeafWidth, test_leaf};
 use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_all, unsplit_sides};
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
@@ -324,7 +324,7 @@ impl KdTree {
         // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
         let leaf = if w.t0.0[lane] <= w.best_t.0[lane] { self.leaf_rows.leaf(node) } else { Leaf::EMPTY };
         let (best_t, best) = (&mut w.best_t.0[lane], &mut w.best[lane]);
-        if test_leaf::<ANY_HIT>(&w.prepared[lane], leaf, w.tmin.0[lane], best_t, best, true) {
+        if test_leaf::<ANY_HIT>(&w.prepared[lane], leaf, w.tmin.0[lane], best_t, best, LeafWidth::Sixteen) {
             // The pop below then reaches the bottom entry: the walk is over.
             w.stack_len.0[lane] = 1;
         }
