@@ -246,12 +246,12 @@ mod tests {
             let mut first = vec![None; rays.len()];
             tree.stream_inline::<true>(&rays, &mut first, None, false);
             for (i, ray) in rays.iter().enumerate() {
-                prop_assert_eq!(tree.trace_inline::<false>(ray), expected[i], "baseline single ray {:?}", ray);
-                prop_assert_eq!(first[i], tree.trace_inline::<true>(ray), "baseline batch any-hit {:?}", ray);
+                prop_assert_eq!(tree.trace_inline::<false>(ray, false), expected[i], "baseline single ray {:?}", ray);
+                prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, false), "baseline batch any-hit {:?}", ray);
                 prop_assert_eq!(first[i].is_some(), expected[i].is_some(), "baseline any-hit {:?}", ray);
             }
             for group in &packets {
-                let packed = tree.packet_inline::<false>(group);
+                let packed = tree.packet_inline::<false>(group, false);
                 for (hit, ray) in packed.iter().zip(group) {
                     prop_assert_eq!(*hit, oracle.intersect(ray), "baseline packet {:?}", group);
                 }
@@ -271,8 +271,8 @@ mod tests {
                         prop_assert_eq!(tree.trace_single_avx512::<true>(ray), first[i], "AVX-512 any-hit {:?}", ray);
                     }
                     for group in &packets {
-                        prop_assert_eq!(tree.packet_avx512::<false>(group), tree.packet_inline::<false>(group));
-                        prop_assert_eq!(tree.packet_avx512::<true>(group), tree.packet_inline::<true>(group));
+                        prop_assert_eq!(tree.packet_avx512::<false>(group), tree.packet_inline::<false>(group, false));
+                        prop_assert_eq!(tree.packet_avx512::<true>(group), tree.packet_inline::<true>(group, false));
                     }
                     let grouped: Vec<Ray> = wide_groups.concat();
                     let mut wide = vec![None; grouped.len()];
@@ -281,7 +281,7 @@ mod tests {
                     tree.stream_avx512::<true>(&grouped, &mut first, None);
                     for (i, ray) in grouped.iter().enumerate() {
                         prop_assert_eq!(wide[i], oracle.intersect(ray), "AVX-512 wide packet {:?}", ray);
-                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray), "AVX-512 wide any-hit {:?}", ray);
+                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, false), "AVX-512 wide any-hit {:?}", ray);
                     }
                 }
             }

@@ -185,6 +185,15 @@ pub(super) enum LeafWidth {
     Sixteen,
 }
 
+impl LeafWidth {
+    /// Single rays' width: [`LeafWidth::Eight`] in the AVX-512 copies (`wide`, true only
+    /// there), [`LeafWidth::Four`] in the baseline one.
+    #[inline(always)]
+    pub(super) fn single_ray(wide: bool) -> LeafWidth {
+        if wide { LeafWidth::Eight } else { LeafWidth::Four }
+    }
+}
+
 /// Tests `ray` against the triangles of `leaf` for hits with `tmin <= t <= best_t`: the closest
 /// goes to `best` and `best_t` (ties to the lowest index). With `ANY_HIT` the first hit in the
 /// leaf's order goes to `best` and the answer is true: the walk is over. `width` says how many

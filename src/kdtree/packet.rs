@@ -221,24 +221,28 @@ impl KdTree {
             // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
             return unsafe { self.packet_avx512::<ANY_HIT>(rays) };
         }
-        self.packet_inline::<ANY_HIT>(rays)
+        self.packet_inline::<ANY_HIT>(rays, false)
     }
 
     isa::avx512_copy! {
         /// [`KdTree::packet`]'s AVX-512 copy.
         pub(super) fn packet_avx512<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
-            self.packet_inline::<ANY_HIT>(rays)
+            self.packet_inline::<ANY_HIT>(rays, true)
         }
     }
 
     /// [`KdTree::packet`]'s body, compiled into each instruction set's copy.
     #[inline(always)]
-    pub(super) fn packet_inline<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
+    pub(super) fn packet_inline<const ANY_HIT: bool>(
+        &self,
+        rays: &[Ray; PACKET_SIZE],
+        wide: bool,
+    ) -> [Option<Hit>; PACKET_SIZE] {
         let lanes = RayLanes::<PACKET_SIZE, Vec4>::gather(rays);
         if lanes.is_coherent(self.scene_scale) {
             self.traverse_packet::<ANY_HIT, PACKET_SIZE, Vec4>(rays, &lanes)
         } else {
-            rays.each_ref().map(|r| self.trace_inline::<ANY_HIT>(r))
+            rays.each_ref().map(|r| self.trace_inline::<ANY_HIT>(r, wide))
         }
     }
 
@@ -325,7 +329,7 @@ impl KdTree {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
         let mut others = Vec::with_capacity(rays.len());
         let narrow_from = if wide { self.stream_wide::<ANY_HIT>(rays, out, &mut others) } else { 0 };
-        self.stream_quads::<ANY_HIT>(&rays[narrow_from..], narrow_from, &mut out[narrow_from..], &mut others);
+        self.stream_quads::<ANY_HIT>(&rays[narrow_from..], narrow_from, &mut out[narrow_from..], &mut others, wide);
         match chooser {
             Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out, wide),
             None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out, wide),
@@ -355,7 +359,7 @@ impl KdTree {
                 out[first..first + WIDE_PACKET_SIZE].copy_from_slice(&answers);
             } else {
                 let range = first..first + WIDE_PACKET_SIZE;
-                self.stream_quads::<ANY_HIT>(&rays[range.clone()], first, &mut out[range], others);
+                self.stream_quads::<ANY_HIT>(&rays[range.clone()], first, &mut out[range], others, true);
             }
         }
         rays.len() - rays.len() % WIDE_PACKET_SIZE
@@ -378,6 +382,7 @@ impl KdTree {
         first: usize,
         out: &mut [Option<Hit>],
         others: &mut Vec<usize>,
+        wide: bool,
     ) {
         for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
             let group: &[Ray; PACKET_SIZE] = group.try_into().expect("chunks of PACKET_SIZE");
@@ -390,7 +395,7 @@ impl KdTree {
                 }
                 Coherence::Similar => {
                     for (a, r) in answers.iter_mut().zip(group) {
-                        *a = self.trace_inline::<ANY_HIT>(r);
+                        *a = self.trace_inline::<ANY_HIT>(r, wide);
                     }
                 }
                 Coherence::Scattered => others.extend(first + start..first + start + PACKET_SIZE),

@@ -212,7 +212,7 @@ impl KdTree {
             }
             Scattered::OneByOne => {
                 for &i in which {
-                    out[i] = self.trace_inline::<ANY_HIT>(&rays[i]);
+                    out[i] = self.trace_inline::<ANY_HIT>(&rays[i], wide);
                 }
             }
         }

@@ -158,14 +158,14 @@ impl KdTree {
     /// [`KdTree::intersect`] that also counts triangle tests and records visited nodes.
     pub fn intersect_with_stats(&self, ray: &Ray) -> (Option<Hit>, QueryStats) {
         let mut stats = QueryStats::default();
-        let hit = self.traverse::<false, _>(ray, &mut stats);
+        let hit = self.traverse::<false, _>(ray, &mut stats, LeafWidth::Four);
         (hit, stats)
     }
 
     /// [`KdTree::occluded`] that also counts triangle tests and records visited nodes.
     pub fn occluded_with_stats(&self, ray: &Ray) -> (bool, QueryStats) {
         let mut stats = QueryStats::default();
-        let hit = self.traverse::<true, _>(ray, &mut stats);
+        let hit = self.traverse::<true, _>(ray, &mut stats, LeafWidth::Four);
         (hit.is_some(), stats)
     }
 
@@ -178,31 +178,31 @@ impl KdTree {
             // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
             return unsafe { self.trace_single_avx512::<ANY_HIT>(ray) };
         }
-        self.trace_inline::<ANY_HIT>(ray)
+        self.trace_inline::<ANY_HIT>(ray, false)
     }
 
     isa::avx512_copy! {
         /// [`KdTree::trace_single`]'s AVX-512 copy.
         pub(super) fn trace_single_avx512<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
-            self.trace_inline::<ANY_HIT>(ray)
+            self.trace_inline::<ANY_HIT>(ray, true)
         }
     }
 
     /// The single-ray traversal compiled into its caller, for the batch loops, which are
     /// compiled once per instruction set themselves.
     #[inline(always)]
-    pub(super) fn trace_inline<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
-        self.traverse::<ANY_HIT, _>(ray, &mut Silent)
+    pub(super) fn trace_inline<const ANY_HIT: bool>(&self, ray: &Ray, wide: bool) -> Option<Hit> {
+        self.traverse::<ANY_HIT, _>(ray, &mut Silent, LeafWidth::single_ray(wide))
     }
 
     /// The traversal loop. With `ANY_HIT` it returns the first hit found, otherwise the closest.
     #[inline(always)]
-    fn traverse<const ANY_HIT: bool, R: Recorder>(&self, ray: &Ray, rec: &mut R) -> Option<Hit> {
+    fn traverse<const ANY_HIT: bool, R: Recorder>(&self, ray: &Ray, rec: &mut R, width: LeafWidth) -> Option<Hit> {
         let mut walk = Walk::idle();
         if !walk.restart(self, ray) {
             return None;
         }
-        while walk.step::<ANY_HIT, R>(self, rec) {}
+        while walk.step::<ANY_HIT, R>(self, rec, width) {}
         walk.best
     }
 }
@@ -280,7 +280,7 @@ impl Walk {
     /// Handles the current node and moves to the next; false when the walk is over. With
     /// `ANY_HIT` the walk ends at the first hit.
     #[inline(always)]
-    fn step<const ANY_HIT: bool, R: Recorder>(&mut self, tree: &KdTree, rec: &mut R) -> bool {
+    fn step<const ANY_HIT: bool, R: Recorder>(&mut self, tree: &KdTree, rec: &mut R, width: LeafWidth) -> bool {
         let node: Node = tree.nodes[self.node as usize];
         if !node.is_leaf() {
             rec.visit(self.node);
@@ -304,14 +304,7 @@ impl Walk {
             // the conference room's 0.96, the others 0.94-1.02. Sixteen at a time was slower
             // (up to 1.1x the time on camera rays); sixteen for leaves of more than eight
             // mixed (bunny diffuse 0.92-0.94, bunny random 1.02, the dragon 0.98-1.04).
-            if test_leaf::<ANY_HIT>(
-                &self.prepared,
-                leaf,
-                self.tmin,
-                &mut self.best_t,
-                &mut self.best,
-                single_ray_width(),
-            ) {
+            if test_leaf::<ANY_HIT>(&self.prepared, leaf, self.tmin, &mut self.best_t, &mut self.best, width) {
                 return false;
             }
         }
@@ -501,15 +494,4 @@ fn prefetch_address(p: *const u8) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
-}
-
-/// The leaf test's width for single rays: eight lanes in the AVX-512 copy (outside tests,
-/// the only copy that runs while [`isa::use_avx512`] is true), four in the baseline copy.
-#[inline(always)]
-fn single_ray_width() -> LeafWidth {
-    #[cfg(target_arch = "x86_64")]
-    if isa::use_avx512() {
-        return LeafWidth::Eight;
-    }
-    LeafWidth::Four
 }
