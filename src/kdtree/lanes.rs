@@ -4,9 +4,9 @@
 //! leaf test (`leaf.rs`) runs in them too, one triangle per lane, and single rays' leaf test
 //! in the AVX-512 copy in eight lanes of a 256-bit register.
 //!
-//! Both types give every lane the IEEE operation the single-ray path performs on its own
-//! numbers (no fused multiply-add, the same minimum and maximum on NaN), so that a packet of
-//! either width answers bit for bit like single rays.
+//! Every type gives each lane the IEEE operation the single-ray path performs on its own
+//! numbers (no fused multiply-add, the same minimum and maximum on NaN), so that a packet or a
+//! leaf block of any width answers bit for bit like single rays and single triangles.
 
 use glam::{BVec4A, Vec4};
 use std::ops::{Add, BitAnd, BitAndAssign, BitOr, BitOrAssign, Div, Mul, Not, Sub};
