@@ -205,6 +205,44 @@ mod avx512 {
     // arguments, and a masked load reads only the lanes of its mask (the caller of
     // `load_masked` guarantees those are readable).
 
+    /// The arithmetic operators of a lane type, each one intrinsic.
+    macro_rules! lane_ops {
+        ($lanes:ident, $($trait:ident $method:ident $intrinsic:ident),*) => {$(
+            impl $trait for $lanes {
+                type Output = $lanes;
+                #[inline(always)]
+                fn $method(self, other: $lanes) -> $lanes {
+                    $lanes(unsafe { $intrinsic(self.0, other.0) })
+                }
+            }
+        )*};
+    }
+
+    /// The bitwise operators of a mask type, on its mask register.
+    macro_rules! mask_ops {
+        ($mask:ident, $($trait:ident $method:ident $op:tt),*) => {$(
+            impl $trait for $mask {
+                type Output = $mask;
+                #[inline(always)]
+                fn $method(self, other: $mask) -> $mask {
+                    $mask(self.0 $op other.0)
+                }
+            }
+        )*};
+    }
+
+    /// The compound assignments of a mask type.
+    macro_rules! mask_assign_ops {
+        ($mask:ident, $($trait:ident $method:ident $op:tt),*) => {$(
+            impl $trait for $mask {
+                #[inline(always)]
+                fn $method(&mut self, other: $mask) {
+                    self.0 $op other.0;
+                }
+            }
+        )*};
+    }
+
     /// One width: the float type and its mask type, their registers, and the intrinsics, which
     /// differ between the widths by their prefix only (except the absolute value).
     macro_rules! avx512_lanes {
@@ -223,34 +261,7 @@ mod avx512 {
             #[derive(Clone, Copy)]
             pub(in crate::kdtree) struct $mask($kreg);
 
-            impl Add for $lanes {
-                type Output = $lanes;
-                #[inline(always)]
-                fn add(self, other: $lanes) -> $lanes {
-                    $lanes(unsafe { $add(self.0, other.0) })
-                }
-            }
-            impl Sub for $lanes {
-                type Output = $lanes;
-                #[inline(always)]
-                fn sub(self, other: $lanes) -> $lanes {
-                    $lanes(unsafe { $sub(self.0, other.0) })
-                }
-            }
-            impl Mul for $lanes {
-                type Output = $lanes;
-                #[inline(always)]
-                fn mul(self, other: $lanes) -> $lanes {
-                    $lanes(unsafe { $mul(self.0, other.0) })
-                }
-            }
-            impl Div for $lanes {
-                type Output = $lanes;
-                #[inline(always)]
-                fn div(self, other: $lanes) -> $lanes {
-                    $lanes(unsafe { $div(self.0, other.0) })
-                }
-            }
+            lane_ops!($lanes, Add add $add, Sub sub $sub, Mul mul $mul, Div div $div);
 
             impl Lanes<$n> for $lanes {
                 type Mask = $mask;
@@ -322,37 +333,13 @@ mod avx512 {
                 }
             }
 
-            impl BitAnd for $mask {
-                type Output = $mask;
-                #[inline(always)]
-                fn bitand(self, other: $mask) -> $mask {
-                    $mask(self.0 & other.0)
-                }
-            }
-            impl BitOr for $mask {
-                type Output = $mask;
-                #[inline(always)]
-                fn bitor(self, other: $mask) -> $mask {
-                    $mask(self.0 | other.0)
-                }
-            }
+            mask_ops!($mask, BitAnd bitand &, BitOr bitor |);
+            mask_assign_ops!($mask, BitAndAssign bitand_assign &=, BitOrAssign bitor_assign |=);
             impl Not for $mask {
                 type Output = $mask;
                 #[inline(always)]
                 fn not(self) -> $mask {
                     $mask(!self.0)
-                }
-            }
-            impl BitAndAssign for $mask {
-                #[inline(always)]
-                fn bitand_assign(&mut self, other: $mask) {
-                    self.0 &= other.0;
-                }
-            }
-            impl BitOrAssign for $mask {
-                #[inline(always)]
-                fn bitor_assign(&mut self, other: $mask) {
-                    self.0 |= other.0;
                 }
             }
 

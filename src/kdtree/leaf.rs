@@ -36,8 +36,9 @@ use rayon::prelude::*;
 
 /// Values per entry: nine coordinates and the mesh index.
 const ROWS: usize = 10;
-/// Zeros after the last leaf, so that a four-lane load of a leaf's last row may read past its
-/// end.
+/// Zeros after the last leaf, so that every block's `N` floats from a row (up to sixteen) lie
+/// inside the rows: the four-lane loads read past a leaf's last row and drop what they read
+/// there; the eight- and sixteen-lane loads are masked to the leaf's own values.
 const PADDING: usize = 16;
 
 /// The leaves' triangles by row (see the module documentation).

@@ -8,7 +8,8 @@
 //! in the lanes, the far children are scattered to per-lane stacks and the popped entries
 //! gathered back. Lanes at a leaf are handled one by one, sixteen triangles at a time
 //! (`leaf.rs`): a lane that reaches a leaf asks for its triangles in that round and tests them
-//! in the next, so that the load overlaps with the other lanes' steps. A lane whose walk ends takes the next ray.
+//! in the next, so that the load overlaps with the other lanes' steps. A lane whose walk ends
+//! takes the next ray.
 //!
 //! Two such sets of sixteen walks take rounds in turn. At the end of its round a set asks for
 //! the node each of its lanes goes to next, and the other set's round gives those loads time to
