@@ -213,22 +213,28 @@ fn kdray_with_isa(isa: &str, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_kdray")).env("KDRAY_ISA", isa).args(args).output().expect("kdray runs")
 }
 
-/// `KDRAY_ISA=baseline` keeps the queries on the baseline copy of the loops, which answers
-/// exactly as the copy the processor would pick; the bench says which one ran; a value that
-/// names no instruction set is refused in one line.
+/// `KDRAY_ISA` keeps the queries on the copy of the loops it names (`baseline`, and `avx2`
+/// and `avx512` where the processor has them), each of which answers exactly as the copy the
+/// processor would pick; the bench says which one ran; a value that names no instruction set
+/// is refused in one line.
 #[test]
-fn the_baseline_instruction_set_gives_the_same_hits_and_bad_names_are_refused() {
+fn every_instruction_set_gives_the_same_hits_and_bad_names_are_refused() {
+    use kdray::kdtree::Isa;
     let dir = temp_dir();
     let mesh = bunny();
+    let isas: Vec<Isa> = [Isa::Baseline, Isa::Avx2, Isa::Avx512].into_iter().filter(|i| i.is_supported()).collect();
     for kind in ["camera", "diffuse", "random"] {
         let rays = dir.path().join(format!("{kind}.rays"));
         ok(&["rays", &mesh, "--kind", kind, "--count", "4000", "--seed", "9", "-o", s(&rays)]);
         let chosen = dir.path().join("chosen.hits");
-        let baseline = dir.path().join("baseline.hits");
         ok(&["trace", &mesh, "--rays", s(&rays), "--out", s(&chosen)]);
-        let out = kdray_with_isa("baseline", &["trace", &mesh, "--rays", s(&rays), "--out", s(&baseline)]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        assert!(std::fs::read(&chosen).unwrap() == std::fs::read(&baseline).unwrap(), "{kind}: the copies disagree");
+        for isa in &isas {
+            let copy = dir.path().join(format!("{}.hits", isa.name()));
+            let out = kdray_with_isa(isa.name(), &["trace", &mesh, "--rays", s(&rays), "--out", s(&copy)]);
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            let same = std::fs::read(&chosen).unwrap() == std::fs::read(&copy).unwrap();
+            assert!(same, "{kind}: the {} copy disagrees with the chosen one", isa.name());
+        }
     }
     let spot = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/spot.ply");
     let bench = ["bench", s(&spot), "--kinds", "random", "--count", "200", "--brute-sample", "20", "--json"];
@@ -236,7 +242,7 @@ fn the_baseline_instruction_set_gives_the_same_hits_and_bad_names_are_refused() 
     let row: Value = serde_json::from_str(String::from_utf8(out.stdout).unwrap().lines().next().unwrap()).unwrap();
     assert_eq!(row["kdray_isa"], "baseline");
     let chosen: Value = serde_json::from_str(ok(&bench).lines().next().unwrap()).unwrap();
-    assert!(chosen["kdray_isa"] == "baseline" || chosen["kdray_isa"] == "avx512", "{chosen}");
+    assert!(isas.iter().any(|isa| chosen["kdray_isa"] == isa.name()), "{chosen}");
     let out = kdray_with_isa("sse9", &["info", &mesh]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8(out.stderr).unwrap();

@@ -154,7 +154,13 @@ struct Device {
 impl Device {
     /// A device with `threads` build threads (0: Embree's default, all cores).
     fn new(threads: usize) -> Result<Device> {
-        let config = CString::new(if threads > 0 { format!("threads={threads}") } else { String::new() })?;
+        let mut config = if threads > 0 { format!("threads={threads}") } else { String::new() };
+        // Extra settings for the device, such as `isa=avx2` to time Embree's AVX2 kernels on
+        // a processor with AVX-512 (next to `KDRAY_ISA=avx2`).
+        if let Some(extra) = std::env::var("KDRAY_EMBREE_CONFIG").ok().filter(|e| !e.is_empty()) {
+            config = if config.is_empty() { extra } else { format!("{config},{extra}") };
+        }
+        let config = CString::new(config)?;
         // SAFETY: `config` is a valid C string for the duration of the call.
         let Some(raw) = NonNull::new(unsafe { ffi::rtcNewDevice(config.as_ptr()) }) else {
             bail!("rtcNewDevice failed (is libembree3 usable on this CPU?)");

@@ -1,17 +1,28 @@
 //! The instruction set the query loops run with, chosen once per process at run time.
 //!
 //! Every build targets the baseline x86-64 instruction set (SSE2), so that a binary runs on any
-//! x86-64 processor. The query loops are compiled a second time with AVX-512 (F, VL, BW and DQ,
-//! with AVX2, FMA, BMI1/2, LZCNT and POPCNT), and a query runs that copy where the processor has
-//! those features. Both copies are the same source: Rust never fuses a multiply and an add or
-//! reorders floating-point operations on its own, so they compute the same IEEE operations in
-//! the same order and give bit-identical answers. The wider set gives the compiler shorter
-//! code for the same work (comparisons into mask registers, blends, three-operand forms), and
-//! the batch loop's copy also traces coherent groups of sixteen rays as one packet in AVX-512
-//! registers (`lanes.rs`), each lane with the operations of the four-lane packet.
+//! x86-64 processor. The query loops are compiled twice more, with AVX2 (and FMA, BMI1/2,
+//! LZCNT and POPCNT) and with AVX-512 (F, VL, BW and DQ, with the AVX2 copy's features), and a
+//! query runs the widest copy the processor has. All copies are the same source: Rust never
+//! fuses a multiply and an add or reorders floating-point operations on its own, so they
+//! compute the same IEEE operations in the same order and give bit-identical answers. The
+//! wider sets give the compiler shorter code for the same work (comparisons into mask
+//! registers, blends, three-operand forms), and the wider copies use wider lanes where the
+//! work has them: the batch loop traces coherent groups of sixteen rays (AVX-512) or eight
+//! (AVX2) as one packet, each lane with the operations of the four-lane packet (`lanes.rs`),
+//! walks scattered rays sixteen or eight at a time in vector lanes (`wide_walk.rs`), and the
+//! leaf test takes eight or sixteen triangles at a time (`leaf.rs`).
 //!
-//! The environment variable `KDRAY_ISA=baseline` keeps a process on the baseline copy, to
-//! compare the two or to rule the wider one out ([`requested_isa`]).
+//! The environment variable `KDRAY_ISA` (`baseline`, `avx2` or `avx512`) keeps a process on
+//! the copy it names, to compare them or to rule a wider one out ([`requested_isa`]).
+//!
+//! The lane types' operations are intrinsics that need the copy's features, so they compile
+//! to single instructions only once inlined into the copy. On the hot paths every function
+//! between the copy and them is `#[inline(always)]`, and the generic loops avoid closures and
+//! iterator adapters (`map`, `fold`) over lane values: a closure that the compiler does not
+//! inline is a function of its own, compiled without the features, in which each operation
+//! became a call (the AVX2 copy's eight-ray packets were 1.6x-6x slower than four-ray ones
+//! until those closures went).
 
 use std::sync::atomic::{AtomicU8, Ordering::Relaxed};
 
@@ -20,16 +31,29 @@ use std::sync::atomic::{AtomicU8, Ordering::Relaxed};
 pub enum Isa {
     /// The baseline x86-64 set (SSE2), or whatever the build targets on other architectures.
     Baseline,
+    /// AVX2 with FMA, BMI1/2, LZCNT and POPCNT (x86-64-v3's vector features): processors
+    /// without AVX-512.
+    Avx2,
     /// AVX-512 F, VL, BW and DQ with AVX2, FMA, BMI1/2, LZCNT and POPCNT.
     Avx512,
 }
 
 impl Isa {
-    /// The name `KDRAY_ISA` takes and tools print: `baseline` or `avx512`.
+    /// The name `KDRAY_ISA` takes and tools print: `baseline`, `avx2` or `avx512`.
     pub fn name(self) -> &'static str {
         match self {
             Isa::Baseline => "baseline",
+            Isa::Avx2 => "avx2",
             Isa::Avx512 => "avx512",
+        }
+    }
+
+    /// True when this processor can run the copy for this instruction set.
+    pub fn is_supported(self) -> bool {
+        match self {
+            Isa::Baseline => true,
+            Isa::Avx2 => avx2_supported(),
+            Isa::Avx512 => avx512_supported(),
         }
     }
 }
@@ -47,6 +71,34 @@ macro_rules! avx512_copy {
     };
 }
 pub(super) use avx512_copy;
+
+/// Defines a function's AVX2 copy, as [`avx512_copy`] does, with the features that
+/// [`avx2_supported`] checks. Calling it is unsafe: the caller must have seen [`use_avx2`] say
+/// true.
+macro_rules! avx2_copy {
+    ($(#[$attr:meta])* $vis:vis fn $($rest:tt)*) => {
+        $(#[$attr])*
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+        $vis fn $($rest)*
+    };
+}
+pub(super) use avx2_copy;
+
+/// True when this processor has every feature of the AVX2 copies.
+pub(super) fn avx2_supported() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+            && std::is_x86_feature_detected!("bmi1")
+            && std::is_x86_feature_detected!("bmi2")
+            && std::is_x86_feature_detected!("lzcnt")
+            && std::is_x86_feature_detected!("popcnt")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
 
 /// True when this processor has every feature of the AVX-512 copies.
 pub(super) fn avx512_supported() -> bool {
@@ -69,22 +121,25 @@ pub(super) fn avx512_supported() -> bool {
 
 const UNKNOWN: u8 = 0;
 const BASELINE: u8 = 1;
-const AVX512: u8 = 2;
+const AVX2: u8 = 2;
+const AVX512: u8 = 3;
 
 /// The choice, made at the first query (one relaxed load per query after that).
 static CHOSEN: AtomicU8 = AtomicU8::new(UNKNOWN);
 
-/// The instruction set this process's queries run with: AVX-512 where the processor has it,
-/// unless `KDRAY_ISA=baseline` is set.
+/// The instruction set this process's queries run with: the widest this processor has
+/// (AVX-512, else AVX2, else the baseline), unless `KDRAY_ISA` names another it has.
 ///
 /// ```
 /// let isa = kdray::kdtree::query_isa();
-/// assert!(matches!(isa.name(), "baseline" | "avx512"));
+/// assert!(matches!(isa.name(), "baseline" | "avx2" | "avx512"));
+/// assert!(isa.is_supported());
 /// ```
 #[inline]
 pub fn query_isa() -> Isa {
     match CHOSEN.load(Relaxed) {
         BASELINE => Isa::Baseline,
+        AVX2 => Isa::Avx2,
         AVX512 => Isa::Avx512,
         _ => choose(),
     }
@@ -92,16 +147,23 @@ pub fn query_isa() -> Isa {
 
 #[cold]
 fn choose() -> Isa {
-    let forced_baseline = matches!(requested_isa(), Ok(Some(Isa::Baseline)));
-    let isa = if !forced_baseline && avx512_supported() { Isa::Avx512 } else { Isa::Baseline };
-    CHOSEN.store(if isa == Isa::Avx512 { AVX512 } else { BASELINE }, Relaxed);
+    let widest = [Isa::Avx512, Isa::Avx2].into_iter().find(|isa| isa.is_supported()).unwrap_or(Isa::Baseline);
+    let isa = requested_isa().ok().flatten().unwrap_or(widest);
+    CHOSEN.store(
+        match isa {
+            Isa::Baseline => BASELINE,
+            Isa::Avx2 => AVX2,
+            Isa::Avx512 => AVX512,
+        },
+        Relaxed,
+    );
     isa
 }
 
 /// What the environment variable `KDRAY_ISA` asks for: `None` when it is unset or empty, an
-/// error naming the problem when it is neither `baseline` nor `avx512`, or `avx512` on a
-/// processor without those features. The queries cannot fail, so they take a bad value as
-/// unset; the command-line tool calls this first and refuses to run instead.
+/// error naming the problem when it is not `baseline`, `avx2` or `avx512`, or names a set this
+/// processor lacks. The queries cannot fail, so they take a bad value as unset; the
+/// command-line tool calls this first and refuses to run instead.
 ///
 /// ```
 /// use kdray::kdtree::{Isa, query_isa, requested_isa};
@@ -113,13 +175,21 @@ fn choose() -> Isa {
 /// ```
 pub fn requested_isa() -> Result<Option<Isa>, String> {
     let Some(value) = std::env::var_os("KDRAY_ISA") else { return Ok(None) };
-    match value.to_str() {
-        Some("") => Ok(None),
-        Some("baseline") => Ok(Some(Isa::Baseline)),
-        Some("avx512") if avx512_supported() => Ok(Some(Isa::Avx512)),
-        Some("avx512") => Err("KDRAY_ISA=avx512, but this processor lacks some of AVX-512 F/VL/BW/DQ, AVX2, FMA, BMI1/2, LZCNT and POPCNT".into()),
-        _ => Err(format!("KDRAY_ISA must be 'baseline' or 'avx512', not {value:?}")),
+    let isa = match value.to_str() {
+        Some("") => return Ok(None),
+        Some("baseline") => Isa::Baseline,
+        Some("avx2") => Isa::Avx2,
+        Some("avx512") => Isa::Avx512,
+        _ => return Err(format!("KDRAY_ISA must be 'baseline', 'avx2' or 'avx512', not {value:?}")),
+    };
+    if !isa.is_supported() {
+        let features = match isa {
+            Isa::Avx512 => "AVX-512 F/VL/BW/DQ, AVX2, FMA, BMI1/2, LZCNT and POPCNT",
+            _ => "AVX2, FMA, BMI1/2, LZCNT and POPCNT",
+        };
+        return Err(format!("KDRAY_ISA={}, but this processor lacks some of {features}", isa.name()));
     }
+    Ok(Some(isa))
 }
 
 /// True when the queries should run their AVX-512 copies.
@@ -129,12 +199,20 @@ pub(super) fn use_avx512() -> bool {
     query_isa() == Isa::Avx512
 }
 
+/// True when the queries should run their AVX2 copies.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(super) fn use_avx2() -> bool {
+    query_isa() == Isa::Avx2
+}
+
 #[cfg(test)]
 mod tests {
     //! Both copies of every query loop against brute force, whatever copy this process's
     //! queries use: the oracle tests check the public queries, which run one copy only.
+    use super::Isa;
     #[cfg(target_arch = "x86_64")]
-    use super::avx512_supported;
+    use super::{avx2_supported, avx512_supported};
     use crate::brute::BruteForce;
     use crate::geometry::{Hit, Ray, Triangle, Vec3};
     use crate::kdtree::{BuildConfig, KdTree, PACKET_SIZE};
@@ -241,23 +319,52 @@ mod tests {
             let oracle = BruteForce::new(&mesh);
             let expected: Vec<Option<Hit>> = rays.iter().map(|r| oracle.intersect(r)).collect();
             let mut hits = vec![None; rays.len()];
-            tree.stream_inline::<false>(&rays, &mut hits, None, false);
+            tree.stream_inline::<false>(&rays, &mut hits, None, Isa::Baseline);
             prop_assert_eq!(&hits, &expected, "baseline batch");
             let mut first = vec![None; rays.len()];
-            tree.stream_inline::<true>(&rays, &mut first, None, false);
+            tree.stream_inline::<true>(&rays, &mut first, None, Isa::Baseline);
             for (i, ray) in rays.iter().enumerate() {
-                prop_assert_eq!(tree.trace_inline::<false>(ray, false), expected[i], "baseline single ray {:?}", ray);
-                prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, false), "baseline batch any-hit {:?}", ray);
+                prop_assert_eq!(tree.trace_inline::<false>(ray, Isa::Baseline), expected[i], "baseline single ray {:?}", ray);
+                prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, Isa::Baseline), "baseline batch any-hit {:?}", ray);
                 prop_assert_eq!(first[i].is_some(), expected[i].is_some(), "baseline any-hit {:?}", ray);
             }
             for group in &packets {
-                let packed = tree.packet_inline::<false>(group, false);
+                let packed = tree.packet_inline::<false>(group, Isa::Baseline);
                 for (hit, ray) in packed.iter().zip(group) {
                     prop_assert_eq!(*hit, oracle.intersect(ray), "baseline packet {:?}", group);
                 }
             }
             #[cfg(target_arch = "x86_64")]
             // Whatever `KDRAY_ISA` says: the processor decides whether the copy can run.
+            if avx2_supported() {
+                // SAFETY: the processor has the AVX2 copies' features.
+                unsafe {
+                    let mut lanes = vec![None; rays.len()];
+                    tree.stream_avx2::<false>(&rays, &mut lanes, None);
+                    prop_assert_eq!(&lanes, &expected, "AVX2 batch");
+                    tree.stream_avx2::<true>(&rays, &mut lanes, None);
+                    prop_assert_eq!(&lanes, &first, "AVX2 batch any-hit");
+                    for (i, ray) in rays.iter().enumerate() {
+                        prop_assert_eq!(tree.trace_single_avx2::<false>(ray), expected[i], "AVX2 single ray {:?}", ray);
+                        prop_assert_eq!(tree.trace_single_avx2::<true>(ray), first[i], "AVX2 any-hit {:?}", ray);
+                    }
+                    for group in &packets {
+                        prop_assert_eq!(tree.packet_avx2::<false>(group), tree.packet_inline::<false>(group, Isa::Baseline));
+                        prop_assert_eq!(tree.packet_avx2::<true>(group), tree.packet_inline::<true>(group, Isa::Baseline));
+                    }
+                    // Groups of sixteen alike rays are two eight-ray packets here.
+                    let grouped: Vec<Ray> = wide_groups.concat();
+                    let mut lanes = vec![None; grouped.len()];
+                    tree.stream_avx2::<false>(&grouped, &mut lanes, None);
+                    let mut first = vec![None; grouped.len()];
+                    tree.stream_avx2::<true>(&grouped, &mut first, None);
+                    for (i, ray) in grouped.iter().enumerate() {
+                        prop_assert_eq!(lanes[i], oracle.intersect(ray), "AVX2 packet {:?}", ray);
+                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, Isa::Baseline), "AVX2 packet any-hit {:?}", ray);
+                    }
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
             if avx512_supported() {
                 // SAFETY: the processor has the AVX-512 copies' features.
                 unsafe {
@@ -271,8 +378,8 @@ mod tests {
                         prop_assert_eq!(tree.trace_single_avx512::<true>(ray), first[i], "AVX-512 any-hit {:?}", ray);
                     }
                     for group in &packets {
-                        prop_assert_eq!(tree.packet_avx512::<false>(group), tree.packet_inline::<false>(group, false));
-                        prop_assert_eq!(tree.packet_avx512::<true>(group), tree.packet_inline::<true>(group, false));
+                        prop_assert_eq!(tree.packet_avx512::<false>(group), tree.packet_inline::<false>(group, Isa::Baseline));
+                        prop_assert_eq!(tree.packet_avx512::<true>(group), tree.packet_inline::<true>(group, Isa::Baseline));
                     }
                     let grouped: Vec<Ray> = wide_groups.concat();
                     let mut wide = vec![None; grouped.len()];
@@ -281,7 +388,7 @@ mod tests {
                     tree.stream_avx512::<true>(&grouped, &mut first, None);
                     for (i, ray) in grouped.iter().enumerate() {
                         prop_assert_eq!(wide[i], oracle.intersect(ray), "AVX-512 wide packet {:?}", ray);
-                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, false), "AVX-512 wide any-hit {:?}", ray);
+                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, Isa::Baseline), "AVX-512 wide any-hit {:?}", ray);
                     }
                 }
             }

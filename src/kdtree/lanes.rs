@@ -378,6 +378,154 @@ mod avx512 {
     );
 }
 
+#[cfg(target_arch = "x86_64")]
+pub(super) use avx2::F32x8Avx2;
+
+/// Eight lanes of AVX2, for the AVX2 copies (`isa::use_avx2`). AVX2 has no mask registers: a
+/// mask is a vector whose lanes are all ones or all zeros, as comparisons give them.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{LaneMask, Lanes};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, BitAnd, BitAndAssign, BitOr, BitOrAssign, Div, Mul, Not, Sub};
+
+    // SAFETY (every `unsafe` block here): these intrinsics need AVX (a part of AVX2), which
+    // the processor has whenever these types are used; they only read and write their
+    // arguments, and a masked load reads only the lanes of its mask (the caller of
+    // `load_masked` guarantees those are readable).
+
+    /// Eight floats in a YMM register.
+    #[derive(Clone, Copy)]
+    pub(in crate::kdtree) struct F32x8Avx2(__m256);
+
+    /// Eight lane flags, each lane all ones or all zeros.
+    #[derive(Clone, Copy)]
+    pub(in crate::kdtree) struct Mask8Avx2(__m256);
+
+    macro_rules! ops {
+        ($type:ident, $($trait:ident $method:ident $intrinsic:ident),*) => {$(
+            impl $trait for $type {
+                type Output = $type;
+                #[inline(always)]
+                fn $method(self, other: $type) -> $type {
+                    $type(unsafe { $intrinsic(self.0, other.0) })
+                }
+            }
+        )*};
+    }
+    ops!(F32x8Avx2, Add add _mm256_add_ps, Sub sub _mm256_sub_ps, Mul mul _mm256_mul_ps, Div div _mm256_div_ps);
+    ops!(Mask8Avx2, BitAnd bitand _mm256_and_ps, BitOr bitor _mm256_or_ps);
+
+    impl BitAndAssign for Mask8Avx2 {
+        #[inline(always)]
+        fn bitand_assign(&mut self, other: Mask8Avx2) {
+            *self = *self & other;
+        }
+    }
+    impl BitOrAssign for Mask8Avx2 {
+        #[inline(always)]
+        fn bitor_assign(&mut self, other: Mask8Avx2) {
+            *self = *self | other;
+        }
+    }
+    impl Not for Mask8Avx2 {
+        type Output = Mask8Avx2;
+        #[inline(always)]
+        fn not(self) -> Mask8Avx2 {
+            Mask8Avx2(unsafe { _mm256_xor_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(-1))) })
+        }
+    }
+
+    impl LaneMask for Mask8Avx2 {
+        // SAFETY: a `__m256` is 32 plain bytes; every bit pattern is a valid value.
+        const NONE: Mask8Avx2 = Mask8Avx2(unsafe { std::mem::transmute::<[u32; 8], __m256>([0; 8]) });
+        const ALL: Mask8Avx2 = Mask8Avx2(unsafe { std::mem::transmute::<[u32; 8], __m256>([u32::MAX; 8]) });
+
+        #[inline(always)]
+        fn bits(self) -> u32 {
+            unsafe { _mm256_movemask_ps(self.0) as u32 }
+        }
+        #[inline(always)]
+        fn from_bits(bits: u32) -> Mask8Avx2 {
+            unsafe {
+                let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+                let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lane_bits);
+                Mask8Avx2(_mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lane_bits)))
+            }
+        }
+    }
+
+    impl Lanes<8> for F32x8Avx2 {
+        type Mask = Mask8Avx2;
+
+        #[inline(always)]
+        fn splat(x: f32) -> F32x8Avx2 {
+            F32x8Avx2(unsafe { _mm256_set1_ps(x) })
+        }
+        #[inline(always)]
+        fn from_array(values: [f32; 8]) -> F32x8Avx2 {
+            F32x8Avx2(unsafe { _mm256_loadu_ps(values.as_ptr()) })
+        }
+        #[inline(always)]
+        fn to_array(self) -> [f32; 8] {
+            let mut values = [0.0; 8];
+            unsafe { _mm256_storeu_ps(values.as_mut_ptr(), self.0) };
+            values
+        }
+        #[inline(always)]
+        fn abs(self) -> F32x8Avx2 {
+            // Clear the sign bit, as glam's `abs` does.
+            F32x8Avx2(unsafe { _mm256_and_ps(self.0, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX))) })
+        }
+        #[inline(always)]
+        fn min(self, other: F32x8Avx2) -> F32x8Avx2 {
+            // VMINPS returns its second operand when either is NaN, as MINPS does.
+            F32x8Avx2(unsafe { _mm256_min_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn max(self, other: F32x8Avx2) -> F32x8Avx2 {
+            F32x8Avx2(unsafe { _mm256_max_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn select(mask: Mask8Avx2, a: F32x8Avx2, b: F32x8Avx2) -> F32x8Avx2 {
+            F32x8Avx2(unsafe { _mm256_blendv_ps(b.0, a.0, mask.0) })
+        }
+        #[inline(always)]
+        fn cmplt(self, other: F32x8Avx2) -> Mask8Avx2 {
+            Mask8Avx2(unsafe { _mm256_cmp_ps::<_CMP_LT_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmple(self, other: F32x8Avx2) -> Mask8Avx2 {
+            Mask8Avx2(unsafe { _mm256_cmp_ps::<_CMP_LE_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpgt(self, other: F32x8Avx2) -> Mask8Avx2 {
+            Mask8Avx2(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpge(self, other: F32x8Avx2) -> Mask8Avx2 {
+            Mask8Avx2(unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpeq(self, other: F32x8Avx2) -> Mask8Avx2 {
+            Mask8Avx2(unsafe { _mm256_cmp_ps::<_CMP_EQ_OQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn cmpne(self, other: F32x8Avx2) -> Mask8Avx2 {
+            // Unordered, like SSE's CMPNEQPS: true when either lane is NaN.
+            Mask8Avx2(unsafe { _mm256_cmp_ps::<_CMP_NEQ_UQ>(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn lanes_below(count: usize) -> Mask8Avx2 {
+            Mask8Avx2::from_bits(if count >= 8 { u32::MAX } else { (1 << count) - 1 })
+        }
+        #[inline(always)]
+        unsafe fn load_masked(values: *const f32, mask: Mask8Avx2) -> F32x8Avx2 {
+            F32x8Avx2(unsafe { _mm256_maskload_ps(values, _mm256_castps_si256(mask.0)) })
+        }
+    }
+}
+
 #[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::*;
@@ -396,6 +544,20 @@ mod tests {
     /// bit, four lanes at a time.
     #[target_feature(enable = "avx512f,avx512vl")]
     fn compare<const N: usize, L: Lanes<N>>(a: [f32; N], b: [f32; N], select: u32) -> Result<(), TestCaseError> {
+        // SAFETY: the caller has AVX-512F and VL.
+        unsafe { compare_any::<N, L>(a, b, select) }
+    }
+
+    /// [`compare`]'s body, inlined into the function with the type's features.
+    ///
+    /// # Safety
+    /// The processor must have the features of `L`.
+    #[inline(always)]
+    unsafe fn compare_any<const N: usize, L: Lanes<N>>(
+        a: [f32; N],
+        b: [f32; N],
+        select: u32,
+    ) -> Result<(), TestCaseError> {
         let (wa, wb) = (L::from_array(a), L::from_array(b));
         let mask = L::Mask::from_bits(select);
         let wide: [(&str, [f32; N]); 8] = [
@@ -435,7 +597,26 @@ mod tests {
         Ok(())
     }
 
+    /// [`compare`] for the AVX2 type, compiled with AVX2 alone.
+    #[target_feature(enable = "avx2")]
+    fn compare_avx2(a: [f32; 8], b: [f32; 8], select: u32) -> Result<(), TestCaseError> {
+        // SAFETY: the caller has AVX2, which is all the type needs.
+        unsafe { compare_any::<8, F32x8Avx2>(a, b, select) }
+    }
+
     proptest! {
+        #[test]
+        fn eight_avx2_lanes_compute_what_four_lanes_do(
+            a in prop::array::uniform8(value()),
+            b in prop::array::uniform8(value()),
+            select in any::<u8>(),
+        ) {
+            if is_x86_feature_detected!("avx2") {
+                // SAFETY: the processor has AVX2.
+                unsafe { compare_avx2(a, b, select as u32)? };
+            }
+        }
+
         #[test]
         fn sixteen_lanes_compute_what_four_lanes_do(
             a in prop::array::uniform16(value()),

@@ -172,8 +172,8 @@ impl<'a> Leaf<'a> {
     }
 }
 
-/// How many triangles [`test_leaf`] tests at a time. The wider two only where
-/// [`use_avx512`](super::isa::use_avx512) is (the AVX-512 copies).
+/// How many triangles [`test_leaf`] tests at a time. The wider ones only where the copy's
+/// instruction set is (`isa.rs`): AVX2 for [`LeafWidth::EightAvx2`], AVX-512 for the others.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code, reason = "the wider tests are x86-64 only"))]
 pub(super) enum LeafWidth {
@@ -184,14 +184,21 @@ pub(super) enum LeafWidth {
     Eight,
     /// Sixteen lanes of AVX-512: the lane walks (`wide_walk.rs`).
     Sixteen,
+    /// Eight lanes of AVX2 for leaves of more than four triangles, four for smaller ones:
+    /// single rays and the lane walks in the AVX2 copy.
+    EightAvx2,
 }
 
 impl LeafWidth {
-    /// Single rays' width: [`LeafWidth::Eight`] in the AVX-512 copies (`wide`, true only
-    /// there), [`LeafWidth::Four`] in the baseline one.
+    /// Single rays' width in the copy for `isa`: eight at a time in the AVX-512 and AVX2
+    /// copies, four in the baseline one.
     #[inline(always)]
-    pub(super) fn single_ray(wide: bool) -> LeafWidth {
-        if wide { LeafWidth::Eight } else { LeafWidth::Four }
+    pub(super) fn single_ray(isa: super::Isa) -> LeafWidth {
+        match isa {
+            super::Isa::Avx512 => LeafWidth::Eight,
+            super::Isa::Avx2 => LeafWidth::EightAvx2,
+            super::Isa::Baseline => LeafWidth::Four,
+        }
     }
 }
 
@@ -216,7 +223,10 @@ pub(super) fn test_leaf<const ANY_HIT: bool>(
         LeafWidth::Eight if leaf.n > 4 => {
             return test_leaf_in::<ANY_HIT, 8, super::lanes::F32x8>(ray, leaf, tmin, best_t, best);
         }
-        LeafWidth::Eight | LeafWidth::Four => {}
+        LeafWidth::EightAvx2 if leaf.n > 4 => {
+            return test_leaf_in::<ANY_HIT, 8, super::lanes::F32x8Avx2>(ray, leaf, tmin, best_t, best);
+        }
+        LeafWidth::Eight | LeafWidth::EightAvx2 | LeafWidth::Four => {}
     }
     let _ = width;
     test_leaf_in::<ANY_HIT, 4, Vec4>(ray, leaf, tmin, best_t, best)
@@ -417,6 +427,10 @@ mod tests {
                     }
                 }
                 let mut widths = vec![LeafWidth::Four];
+                #[cfg(target_arch = "x86_64")]
+                if super::super::isa::avx2_supported() {
+                    widths.push(LeafWidth::EightAvx2);
+                }
                 #[cfg(target_arch = "x86_64")]
                 if super::super::isa::avx512_supported() {
                     widths.extend([LeafWidth::Eight, LeafWidth::Sixteen]);

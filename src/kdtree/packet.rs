@@ -22,7 +22,7 @@ use super::lanes::{LaneMask, Lanes};
 use super::leaf::Leaf;
 use super::stream::{Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
-use super::{KdTree, MAX_LEVELS, Node, isa};
+use super::{Isa, KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, axis_permutation, edge_in_f64, intersect_in_f64};
 use glam::Vec4;
 use std::mem::MaybeUninit;
@@ -35,6 +35,10 @@ pub const PACKET_SIZE: usize = 4;
 /// visits 1.7 nodes per ray at this width against 3.6 at four.
 #[cfg(target_arch = "x86_64")]
 const WIDE_PACKET_SIZE: usize = 16;
+
+/// Rays per packet in the batch loops' AVX2 copy: the lanes of one AVX2 register.
+#[cfg(target_arch = "x86_64")]
+const AVX2_PACKET_SIZE: usize = 8;
 
 /// Rays per piece of an any-hit stream's hit buffer: a multiple of every packet size, so that
 /// the pieces form the groups the whole slice would.
@@ -93,13 +97,17 @@ struct RayLanes<const N: usize, L> {
 impl<const N: usize, L: Lanes<N>> RayLanes<N, L> {
     #[inline(always)]
     fn gather(rays: &[Ray; N]) -> RayLanes<N, L> {
-        let lanes = |f: &dyn Fn(&Ray) -> f32| L::from_array(std::array::from_fn(|i| f(&rays[i])));
-        RayLanes {
-            origin: [lanes(&|r| r.origin.x), lanes(&|r| r.origin.y), lanes(&|r| r.origin.z)],
-            direction: [lanes(&|r| r.direction.x), lanes(&|r| r.direction.y), lanes(&|r| r.direction.z)],
-            tmin: lanes(&|r| r.tmin),
-            tmax: lanes(&|r| r.tmax),
+        // Rows filled in a loop rather than by closures (see `relative`).
+        let mut rows = [[0.0f32; N]; 8];
+        for (i, r) in rays.iter().enumerate() {
+            let values =
+                [r.origin.x, r.origin.y, r.origin.z, r.direction.x, r.direction.y, r.direction.z, r.tmin, r.tmax];
+            for (row, v) in rows.iter_mut().zip(values) {
+                row[i] = v;
+            }
         }
+        let row = |k: usize| L::from_array(rows[k]);
+        RayLanes { origin: [row(0), row(1), row(2)], direction: [row(3), row(4), row(5)], tmin: row(6), tmax: row(7) }
     }
 
     /// See [`is_coherent`].
@@ -122,7 +130,11 @@ impl<const N: usize, L: Lanes<N>> RayLanes<N, L> {
             return Coherence::Scattered;
         }
         let scale = L::splat(scene_scale) + self.origin[0].abs().max(self.origin[1].abs()).max(self.origin[2].abs());
-        let origin_gap = self.origin.iter().fold(zero, |m, &o| m.max((o - o.splat_first()).abs()));
+        // Loops rather than folds (see `relative`).
+        let mut origin_gap = zero;
+        for &o in &self.origin {
+            origin_gap = origin_gap.max((o - o.splat_first()).abs());
+        }
         let near_origin = |spread: f32| origin_gap.cmple(scale.splat_first() * L::splat(spread));
         let dot = dx * dx.splat_first() + dy * dy.splat_first() + dz * dz.splat_first();
         let len2 = dx * dx + dy * dy + dz * dz;
@@ -132,8 +144,10 @@ impl<const N: usize, L: Lanes<N>> RayLanes<N, L> {
             return Coherence::Scattered;
         }
         let finite = |v: L| v.abs().cmplt(L::splat(f32::INFINITY));
-        let valid = self.origin.iter().chain(&self.direction).fold(L::Mask::ALL, |m, &v| m & finite(v))
-            & self.tmin.cmple(self.tmax);
+        let mut valid = self.tmin.cmple(self.tmax);
+        for &v in self.origin.iter().chain(&self.direction) {
+            valid &= finite(v);
+        }
         // No zero or subnormal component, so that every reciprocal is finite.
         let normal = |d: L| d.abs().cmpge(L::splat(f32::MIN_POSITIVE));
         let (mx, my, mz) = (dx.abs(), dy.abs(), dz.abs());
@@ -150,6 +164,18 @@ impl<const N: usize, L: Lanes<N>> RayLanes<N, L> {
             & aligned(COHERENT_COSINE);
         if same_axis && packet.all() { Coherence::Packet } else { Coherence::Similar }
     }
+}
+
+/// The largest magnitude of each lane's three values.
+#[inline(always)]
+fn max_abs<const N: usize, L: Lanes<N>>(v: [L; 3]) -> L {
+    v[0].abs().max(v[1].abs()).max(v[2].abs())
+}
+
+/// Three vertex coordinates on one axis, relative to each lane's origin on that axis.
+#[inline(always)]
+fn relative<const N: usize, L: Lanes<N>>(values: [f32; 3], origin: L) -> [L; 3] {
+    [L::splat(values[0]) - origin, L::splat(values[1]) - origin, L::splat(values[2]) - origin]
 }
 
 /// A scalar look at two rays of a group (the first and the last) before the group is gathered
@@ -217,17 +243,30 @@ impl KdTree {
     /// copy for the instruction set of [`query_isa`](super::query_isa).
     fn packet<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
         #[cfg(target_arch = "x86_64")]
-        if isa::use_avx512() {
-            // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
-            return unsafe { self.packet_avx512::<ANY_HIT>(rays) };
+        {
+            if isa::use_avx512() {
+                // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
+                return unsafe { self.packet_avx512::<ANY_HIT>(rays) };
+            }
+            if isa::use_avx2() {
+                // SAFETY: `use_avx2` is true only on a processor with every feature it needs.
+                return unsafe { self.packet_avx2::<ANY_HIT>(rays) };
+            }
         }
-        self.packet_inline::<ANY_HIT>(rays, false)
+        self.packet_inline::<ANY_HIT>(rays, Isa::Baseline)
     }
 
     isa::avx512_copy! {
         /// [`KdTree::packet`]'s AVX-512 copy.
         pub(super) fn packet_avx512<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
-            self.packet_inline::<ANY_HIT>(rays, true)
+            self.packet_inline::<ANY_HIT>(rays, Isa::Avx512)
+        }
+    }
+
+    isa::avx2_copy! {
+        /// [`KdTree::packet`]'s AVX2 copy.
+        pub(super) fn packet_avx2<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
+            self.packet_inline::<ANY_HIT>(rays, Isa::Avx2)
         }
     }
 
@@ -236,13 +275,13 @@ impl KdTree {
     pub(super) fn packet_inline<const ANY_HIT: bool>(
         &self,
         rays: &[Ray; PACKET_SIZE],
-        wide: bool,
+        isa: Isa,
     ) -> [Option<Hit>; PACKET_SIZE] {
         let lanes = RayLanes::<PACKET_SIZE, Vec4>::gather(rays);
         if lanes.is_coherent(self.scene_scale) {
             self.traverse_packet::<ANY_HIT, PACKET_SIZE, Vec4>(rays, &lanes)
         } else {
-            rays.each_ref().map(|r| self.trace_inline::<ANY_HIT>(r, wide))
+            rays.each_ref().map(|r| self.trace_inline::<ANY_HIT>(r, isa))
         }
     }
 
@@ -294,11 +333,17 @@ impl KdTree {
     /// [`query_isa`](super::query_isa).
     fn stream<const ANY_HIT: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
         #[cfg(target_arch = "x86_64")]
-        if isa::use_avx512() {
-            // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
-            return unsafe { self.stream_avx512::<ANY_HIT>(rays, out, chooser) };
+        {
+            if isa::use_avx512() {
+                // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
+                return unsafe { self.stream_avx512::<ANY_HIT>(rays, out, chooser) };
+            }
+            if isa::use_avx2() {
+                // SAFETY: `use_avx2` is true only on a processor with every feature it needs.
+                return unsafe { self.stream_avx2::<ANY_HIT>(rays, out, chooser) };
+            }
         }
-        self.stream_inline::<ANY_HIT>(rays, out, chooser, false)
+        self.stream_inline::<ANY_HIT>(rays, out, chooser, Isa::Baseline)
     }
 
     isa::avx512_copy! {
@@ -310,66 +355,88 @@ impl KdTree {
             out: &mut [Option<Hit>],
             chooser: Option<&ScatteredChooser>,
         ) {
-            self.stream_inline::<ANY_HIT>(rays, out, chooser, true)
+            self.stream_inline::<ANY_HIT>(rays, out, chooser, Isa::Avx512)
+        }
+    }
+
+    isa::avx2_copy! {
+        /// [`KdTree::stream`]'s AVX2 copy, whose scattered rays walk in the lanes of AVX2
+        /// registers, eight at a time (`wide_walk.rs`).
+        pub(super) fn stream_avx2<const ANY_HIT: bool>(
+            &self,
+            rays: &[Ray],
+            out: &mut [Option<Hit>],
+            chooser: Option<&ScatteredChooser>,
+        ) {
+            self.stream_inline::<ANY_HIT>(rays, out, chooser, Isa::Avx2)
         }
     }
 
     /// [`KdTree::stream`]'s body, compiled into each instruction set's copy (so are the loops it
-    /// calls, which are inlined for that reason). With `wide` (only in the AVX-512 copy), each
-    /// coherent group of [`WIDE_PACKET_SIZE`] rays is one packet, and the other groups go on
-    /// to the four-ray classification.
+    /// calls, which are inlined for that reason); `isa` is the copy's. In the AVX-512 copy each
+    /// coherent group of [`WIDE_PACKET_SIZE`] rays is one packet, in the AVX2 copy each of
+    /// [`AVX2_PACKET_SIZE`], and the other groups go on to the four-ray classification.
     #[inline(always)]
     pub(super) fn stream_inline<const ANY_HIT: bool>(
         &self,
         rays: &[Ray],
         out: &mut [Option<Hit>],
         chooser: Option<&ScatteredChooser>,
-        wide: bool,
+        isa: Isa,
     ) {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
         let mut others = Vec::with_capacity(rays.len());
-        let narrow_from = if wide { self.stream_wide::<ANY_HIT>(rays, out, &mut others) } else { 0 };
-        self.stream_quads::<ANY_HIT>(&rays[narrow_from..], narrow_from, &mut out[narrow_from..], &mut others, wide);
+        let narrow_from = match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => {
+                self.stream_wide::<ANY_HIT, WIDE_PACKET_SIZE, super::lanes::F32x16>(rays, out, &mut others, isa)
+            }
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => {
+                self.stream_wide::<ANY_HIT, AVX2_PACKET_SIZE, super::lanes::F32x8Avx2>(rays, out, &mut others, isa)
+            }
+            _ => 0,
+        };
+        self.stream_quads::<ANY_HIT>(&rays[narrow_from..], narrow_from, &mut out[narrow_from..], &mut others, isa);
         match chooser {
-            Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out, wide),
-            None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out, wide),
+            Some(chooser) => chooser.trace::<ANY_HIT>(self, rays, &others, out, isa),
+            None => self.trace_scattered::<ANY_HIT>(Scattered::Interleaved, rays, &others, out, isa),
         }
     }
 
-    /// The whole groups of [`WIDE_PACKET_SIZE`] rays: one packet each for the coherent ones,
-    /// the four-ray classification for the others; the index after the last whole group.
-    /// Only the AVX-512 copy calls it (the sixteen lanes are AVX-512 registers).
+    /// The whole groups of `N` rays: one packet each for the coherent ones, in the `N` lanes
+    /// of `L`, the four-ray classification for the others; the index after the last whole
+    /// group. Only the copies for the vector sets of `L` call it (`isa` is theirs).
     #[cfg(target_arch = "x86_64")]
     #[inline(always)]
-    fn stream_wide<const ANY_HIT: bool>(
+    fn stream_wide<const ANY_HIT: bool, const N: usize, L: Lanes<N>>(
         &self,
         rays: &[Ray],
         out: &mut [Option<Hit>],
         others: &mut Vec<usize>,
+        isa: Isa,
     ) -> usize {
-        use super::lanes::F32x16;
-        for (g, group) in rays.chunks_exact(WIDE_PACKET_SIZE).enumerate() {
-            let group: &[Ray; WIDE_PACKET_SIZE] = group.try_into().expect("chunks of WIDE_PACKET_SIZE");
-            let first = g * WIDE_PACKET_SIZE;
-            let coherent = may_cohere(&group[0], &group[WIDE_PACKET_SIZE - 1], self.scene_scale)
-                .then(|| RayLanes::<WIDE_PACKET_SIZE, F32x16>::gather(group))
-                .filter(|lanes| lanes.is_coherent(self.scene_scale));
-            if let Some(lanes) = coherent {
-                let answers = self.traverse_packet::<ANY_HIT, WIDE_PACKET_SIZE, F32x16>(group, &lanes);
-                out[first..first + WIDE_PACKET_SIZE].copy_from_slice(&answers);
+        for (g, group) in rays.chunks_exact(N).enumerate() {
+            let group: &[Ray; N] = group.try_into().expect("chunks of N");
+            let first = g * N;
+            // No closures here: a closure is a function of its own, compiled without the
+            // copy's features, and the lane types' operations would not be inlined into it.
+            let lanes = if may_cohere(&group[0], &group[N - 1], self.scene_scale) {
+                Some(RayLanes::<N, L>::gather(group))
             } else {
-                let range = first..first + WIDE_PACKET_SIZE;
-                self.stream_quads::<ANY_HIT>(&rays[range.clone()], first, &mut out[range], others, true);
+                None
+            };
+            if let Some(lanes) = lanes
+                && lanes.is_coherent(self.scene_scale)
+            {
+                let answers = self.traverse_packet::<ANY_HIT, N, L>(group, &lanes);
+                out[first..first + N].copy_from_slice(&answers);
+            } else {
+                let range = first..first + N;
+                self.stream_quads::<ANY_HIT>(&rays[range.clone()], first, &mut out[range], others, isa);
             }
         }
-        rays.len() - rays.len() % WIDE_PACKET_SIZE
-    }
-
-    /// Elsewhere there are no sixteen-ray packets: nothing is traced here.
-    #[cfg(not(target_arch = "x86_64"))]
-    #[inline(always)]
-    fn stream_wide<const ANY_HIT: bool>(&self, _: &[Ray], _: &mut [Option<Hit>], _: &mut Vec<usize>) -> usize {
-        0
+        rays.len() - rays.len() % N
     }
 
     /// The groups of four of `rays` (which start at index `first` of the batch): packets for
@@ -382,7 +449,7 @@ impl KdTree {
         first: usize,
         out: &mut [Option<Hit>],
         others: &mut Vec<usize>,
-        wide: bool,
+        isa: Isa,
     ) {
         for (g, group) in rays.chunks_exact(PACKET_SIZE).enumerate() {
             let group: &[Ray; PACKET_SIZE] = group.try_into().expect("chunks of PACKET_SIZE");
@@ -395,7 +462,7 @@ impl KdTree {
                 }
                 Coherence::Similar => {
                     for (a, r) in answers.iter_mut().zip(group) {
-                        *a = self.trace_inline::<ANY_HIT>(r, wide);
+                        *a = self.trace_inline::<ANY_HIT>(r, isa);
                     }
                 }
                 Coherence::Scattered => others.extend(first + start..first + start + PACKET_SIZE),
@@ -525,11 +592,10 @@ impl KdTree {
         }
         let d = lanes.direction;
         let infinity = L::splat(f32::INFINITY);
-        let max_abs = |v: [L; 3]| v[0].abs().max(v[1].abs()).max(v[2].abs());
-        let inv_dir = d.map(|c| L::splat(1.0) / c);
-        let scale = max_abs(lanes.origin) + L::splat(self.scene_scale);
-        let pad = L::splat(TRIANGLE_ERROR) * scale / max_abs(d);
-        let pad_at = |t: L| pad + L::splat(SPLIT_ERROR) * t.abs();
+        let one = L::splat(1.0);
+        let inv_dir = [one / d[0], one / d[1], one / d[2]];
+        let scale = max_abs::<N, L>(lanes.origin) + L::splat(self.scene_scale);
+        let pad = L::splat(TRIANGLE_ERROR) * scale / max_abs::<N, L>(d);
         let (mut t0, mut t1) = (lanes.tmin, lanes.tmax);
         let mut overflow = L::Mask::NONE;
         for (a, (&origin, &inv)) in lanes.origin.iter().zip(&inv_dir).enumerate() {
@@ -537,8 +603,8 @@ impl KdTree {
             let far = (L::splat(self.root_box.max[a]) - origin) * inv;
             overflow |= !(near.abs().cmplt(infinity) & far.abs().cmplt(infinity));
             let (near, far) = (near.min(far), near.max(far));
-            t0 = t0.max(near - pad_at(near));
-            t1 = t1.min(far + pad_at(far));
+            t0 = t0.max(near - (pad + L::splat(SPLIT_ERROR) * near.abs()));
+            t1 = t1.min(far + (pad + L::splat(SPLIT_ERROR) * far.abs()));
         }
         if overflow.any() {
             // A distance overflowed, where the vector min and max would differ from the scalar
@@ -601,10 +667,12 @@ fn intersect_lanes<const N: usize, L: Lanes<N>>(
     let [sx, sy, sz] = p.shear;
     let zero = L::splat(0.0);
     // The permuted coordinates of the three vertices, relative to each ray's origin.
-    let rel = |values: [f32; 3], axis: usize| values.map(|c| L::splat(c) - p.origin[axis]);
-    let [a_z, b_z, c_z] = rel(z, kz);
-    let [a_x, b_x, c_x] = rel(x, kx);
-    let [a_y, b_y, c_y] = rel(y, ky);
+    // Functions rather than closures here and below: a closure that is not inlined is compiled
+    // without the copy's features, and so are the lane operations in it (the AVX2 lanes'
+    // each became a call).
+    let [a_z, b_z, c_z] = relative::<N, L>(z, p.origin[kz]);
+    let [a_x, b_x, c_x] = relative::<N, L>(x, p.origin[kx]);
+    let [a_y, b_y, c_y] = relative::<N, L>(y, p.origin[ky]);
     let ax = a_x - sx * a_z;
     let ay = a_y - sy * a_z;
     let bx = b_x - sx * b_z;
@@ -672,9 +740,14 @@ fn intersect_lanes<const N: usize, L: Lanes<N>>(
 /// never is NaN.
 #[inline(always)]
 fn undecided_lanes<const N: usize, L: Lanes<N>>(det: L, rel: &[L; 9], sheared: &[L; 6]) -> L::Mask {
-    let largest = |m: L, x: &L| x.abs().max(m);
-    let s = rel.iter().fold(L::splat(0.0), largest);
-    let p = sheared.iter().fold(L::splat(0.0), largest);
+    // Loops rather than folds (see `relative`).
+    let (mut s, mut p) = (L::splat(0.0), L::splat(0.0));
+    for x in rel {
+        s = x.abs().max(s);
+    }
+    for x in sheared {
+        p = x.abs().max(p);
+    }
     det.abs().cmple(L::splat(DET_ERROR) * s * p) | det.cmpne(det)
 }
 

@@ -17,8 +17,8 @@
 //! large batch therefore times both ways on its own rays and keeps the faster
 //! ([`ScatteredChooser`]).
 
-use super::KdTree;
 use super::traverse::{Walk, prefetch};
+use super::{Isa, KdTree};
 use crate::geometry::{Hit, Ray};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::Instant;
@@ -157,7 +157,7 @@ impl ScatteredChooser {
     }
 
     /// Traces `rays[i]` for every `i` in `which` the way [`ScatteredChooser::pick`] says, and
-    /// times it; `wide` as in [`KdTree::trace_scattered`].
+    /// times it; `isa` as in [`KdTree::trace_scattered`].
     #[inline(always)]
     pub(super) fn trace<const ANY_HIT: bool>(
         &self,
@@ -165,11 +165,11 @@ impl ScatteredChooser {
         rays: &[Ray],
         which: &[usize],
         out: &mut [Option<Hit>],
-        wide: bool,
+        isa: Isa,
     ) {
         let way = self.pick();
         let start = Instant::now();
-        tree.trace_scattered::<ANY_HIT>(way, rays, which, out, wide);
+        tree.trace_scattered::<ANY_HIT>(way, rays, which, out, isa);
         if which.len() >= TIMED_MIN_RAYS {
             self.record(way, start.elapsed().as_nanos() as u64, which.len());
         }
@@ -185,10 +185,11 @@ impl ScatteredChooser {
 }
 
 impl KdTree {
-    /// Answers `rays[i]` for every `i` in `which` into `out[i]`, traced `way`. With `wide`, the
-    /// interleaved way runs sixteen walks in the lanes of AVX-512 registers (`wide_walk.rs`)
-    /// instead of sixteen scalar walks in turn; `wide` must be true only where
-    /// [`use_avx512`](super::isa::use_avx512) is (the batch loop's AVX-512 copy passes it).
+    /// Answers `rays[i]` for every `i` in `which` into `out[i]`, traced `way`, in the copy for
+    /// `isa`, which must be the instruction set of the copy that calls this. The interleaved
+    /// way runs its walks in the lanes of AVX-512 registers (sixteen per set) or of AVX2
+    /// registers (eight per set) in those copies (`wide_walk.rs`), and sixteen scalar walks
+    /// in turn in the baseline one.
     #[inline(always)]
     pub(super) fn trace_scattered<const ANY_HIT: bool>(
         &self,
@@ -196,23 +197,22 @@ impl KdTree {
         rays: &[Ray],
         which: &[usize],
         out: &mut [Option<Hit>],
-        wide: bool,
+        isa: Isa,
     ) {
         match way {
-            Scattered::Interleaved => {
+            Scattered::Interleaved => match isa {
                 #[cfg(target_arch = "x86_64")]
-                if wide {
-                    // SAFETY: `wide` is true only where `use_avx512` is (see above), so the
-                    // processor has every feature of the AVX-512 copies.
-                    return unsafe { self.trace_wide::<ANY_HIT>(rays, which, out) };
-                }
-                #[cfg(not(target_arch = "x86_64"))]
-                let _ = wide;
-                self.trace_interleaved::<ANY_HIT>(rays, which.iter().copied(), out)
-            }
+                // SAFETY: the caller is the AVX-512 copy (see above), so the processor has
+                // every feature of the AVX-512 copies.
+                Isa::Avx512 => unsafe { self.trace_lanes_avx512::<ANY_HIT>(rays, which, out) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above, for the AVX2 copy.
+                Isa::Avx2 => unsafe { self.trace_lanes_avx2::<ANY_HIT>(rays, which, out) },
+                _ => self.trace_interleaved::<ANY_HIT>(rays, which.iter().copied(), out),
+            },
             Scattered::OneByOne => {
                 for &i in which {
-                    out[i] = self.trace_inline::<ANY_HIT>(&rays[i], wide);
+                    out[i] = self.trace_inline::<ANY_HIT>(&rays[i], isa);
                 }
             }
         }
@@ -294,21 +294,18 @@ mod tests {
             rays.push(ray);
         }
         let which: Vec<usize> = (0..rays.len()).filter(|i| i % 3 != 1).collect();
-        // The sixteen-lane walks where this processor can run them.
-        #[cfg(target_arch = "x86_64")]
-        let wide = crate::kdtree::isa::use_avx512();
-        #[cfg(not(target_arch = "x86_64"))]
-        let wide = false;
-        for (way, wide) in
-            [(Scattered::Interleaved, false), (Scattered::OneByOne, false), (Scattered::Interleaved, wide)]
-        {
+        // Both ways in every copy this processor can run. A copy's loops are inlined into it,
+        // so outside it they compile without its features, which changes their speed only.
+        let isas = [Isa::Baseline, Isa::Avx2, Isa::Avx512].into_iter().filter(|isa| isa.is_supported());
+        let ways = isas.flat_map(|isa| [(Scattered::Interleaved, isa), (Scattered::OneByOne, isa)]);
+        for (way, isa) in ways {
             let mut closest = vec![None; rays.len()];
-            tree.trace_scattered::<false>(way, &rays, &which, &mut closest, wide);
+            tree.trace_scattered::<false>(way, &rays, &which, &mut closest, isa);
             let mut first = vec![None; rays.len()];
-            tree.trace_scattered::<true>(way, &rays, &which, &mut first, wide);
+            tree.trace_scattered::<true>(way, &rays, &which, &mut first, isa);
             for i in 0..rays.len() {
                 let wanted = which.contains(&i);
-                let label = format!("{way:?}, wide {wide}, ray {i}");
+                let label = format!("{way:?}, {isa:?}, ray {i}");
                 assert_eq!(closest[i], if wanted { tree.intersect(&rays[i]) } else { None }, "{label}");
                 assert_eq!(first[i], if wanted { tree.first_hit(&rays[i]) } else { None }, "{label}");
             }

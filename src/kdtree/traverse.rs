@@ -11,7 +11,7 @@
 //! looking at the origin's side of the plane.
 
 use super::leaf::{Leaf, LeafWidth, test_leaf};
-use super::{KdTree, MAX_LEVELS, Node, isa};
+use super::{Isa, KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 use std::mem::MaybeUninit;
 
@@ -174,25 +174,38 @@ impl KdTree {
     #[inline(always)]
     fn trace_single<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
         #[cfg(target_arch = "x86_64")]
-        if isa::use_avx512() {
-            // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
-            return unsafe { self.trace_single_avx512::<ANY_HIT>(ray) };
+        {
+            if isa::use_avx512() {
+                // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
+                return unsafe { self.trace_single_avx512::<ANY_HIT>(ray) };
+            }
+            if isa::use_avx2() {
+                // SAFETY: `use_avx2` is true only on a processor with every feature it needs.
+                return unsafe { self.trace_single_avx2::<ANY_HIT>(ray) };
+            }
         }
-        self.trace_inline::<ANY_HIT>(ray, false)
+        self.trace_inline::<ANY_HIT>(ray, Isa::Baseline)
     }
 
     isa::avx512_copy! {
         /// [`KdTree::trace_single`]'s AVX-512 copy.
         pub(super) fn trace_single_avx512<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
-            self.trace_inline::<ANY_HIT>(ray, true)
+            self.trace_inline::<ANY_HIT>(ray, Isa::Avx512)
+        }
+    }
+
+    isa::avx2_copy! {
+        /// [`KdTree::trace_single`]'s AVX2 copy.
+        pub(super) fn trace_single_avx2<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
+            self.trace_inline::<ANY_HIT>(ray, Isa::Avx2)
         }
     }
 
     /// The single-ray traversal compiled into its caller, for the batch loops, which are
-    /// compiled once per instruction set themselves.
+    /// compiled once per instruction set themselves; `isa` is the copy's.
     #[inline(always)]
-    pub(super) fn trace_inline<const ANY_HIT: bool>(&self, ray: &Ray, wide: bool) -> Option<Hit> {
-        self.traverse::<ANY_HIT, _>(ray, &mut Silent, LeafWidth::single_ray(wide))
+    pub(super) fn trace_inline<const ANY_HIT: bool>(&self, ray: &Ray, isa: Isa) -> Option<Hit> {
+        self.traverse::<ANY_HIT, _>(ray, &mut Silent, LeafWidth::single_ray(isa))
     }
 
     /// The traversal loop. With `ANY_HIT` it returns the first hit found, otherwise the closest.

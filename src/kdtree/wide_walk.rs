@@ -1,29 +1,35 @@
-//! Sixteen unrelated rays walking the tree at once, one per lane of AVX-512 registers: the
-//! scattered rays' tracer of the batch's AVX-512 copy.
+//! Unrelated rays walking the tree at once, one per lane of vector registers: the scattered
+//! rays' tracer of the batch's AVX-512 copy (sixteen lanes) and of its AVX2 copy (eight).
 //!
 //! The interleaved tracer of `stream.rs` advances 16 walks in turn, one scalar step at a time;
 //! on scattered rays it is bound by the instructions of those steps (about a hundred per node).
 //! Here each lane holds one walk and a round advances every lane at an internal node by one
-//! node with vector instructions: the sixteen nodes are gathered, the child choice is computed
-//! in the lanes, the far children are scattered to per-lane stacks and the popped entries
-//! gathered back. Lanes at a leaf are handled one by one, sixteen triangles at a time
+//! node with vector instructions: the lanes' nodes are gathered, the child choice is computed
+//! in the lanes, the far children are pushed to per-lane stacks and the popped entries
+//! gathered back. Lanes at a leaf are handled one by one, several triangles at a time
 //! (`leaf.rs`): a lane that reaches a leaf asks for its triangles in that round and tests them
 //! in the next, so that the load overlaps with the other lanes' steps. A lane whose walk ends
 //! takes the next ray.
 //!
-//! Two such sets of sixteen walks take rounds in turn. At the end of its round a set asks for
+//! Two such sets of walks take rounds in turn. At the end of its round a set asks for
 //! the node each of its lanes goes to next, and the other set's round gives those loads time to
 //! arrive before the gather; with one set the gather came right after the requests. One thread,
-//! 300,000 rays, two sets against one: the dragon's diffuse and random rays 0.82-0.88 and
-//! 0.87-0.91 of the time, the others within noise (0.95-1.03); three and four sets were no
-//! faster than two.
+//! 300,000 rays, two sets of sixteen against one: the dragon's diffuse and random rays
+//! 0.82-0.88 and 0.87-0.91 of the time, the others within noise (0.95-1.03); three and four
+//! sets were no faster than two.
 //!
-//! New rays are set up sixteen at a time in the lanes too (`KdTree::set_up_lanes`): the
-//! reciprocals, the distance pad, the clip to the root box and the triangle test's permutation
-//! and shear, which one ray at a time cost 15-23 ns, about a fifth of a short walk. One thread,
-//! 300,000 rays, against the set-up one ray at a time: Sponza's diffuse and random rays 0.61
-//! and 0.91 of the time, the conference room's 0.92 and 0.92, the bunny's 0.97 and 0.91, the
-//! dragon's 1.02 and 0.96.
+//! With AVX-512, new rays are set up sixteen at a time in the lanes too
+//! (`Avx512Lanes::set_up_lanes`): the reciprocals, the distance pad, the clip to the root box
+//! and the triangle test's permutation and shear, which one ray at a time cost 15-23 ns, about
+//! a fifth of a short walk. One thread, 300,000 rays, against the set-up one ray at a time:
+//! Sponza's diffuse and random rays 0.61 and 0.91 of the time, the conference room's 0.92 and
+//! 0.92, the bunny's 0.97 and 0.91, the dragon's 1.02 and 0.96.
+//!
+//! The vector part of a round (the step at internal nodes, the node requests, the set-up) is
+//! written once per instruction set, behind [`LaneKernel`]; the rest (leaves, new rays, the
+//! rounds) is shared. The AVX2 kernel has no scatter and no mask registers: it pushes with
+//! scalar stores and keeps its masks in vector lanes, turning them into bits where the
+//! shared part needs them.
 //!
 //! Each lane makes exactly the decisions of `Walk::step_flat` and starts from exactly the
 //! set-up of `TraversalRay::entering` and `PreparedRay::new` (the same IEEE operations on the
@@ -31,9 +37,9 @@
 //! NaN or with the one that can be NaN first, so that the other comes out as with `f32::max`),
 //! so the answers are those of the single-ray queries, bit for bit.
 //!
-//! One thread, 300,000 rays, one set against the interleaved scalar walks: the bunny's diffuse
-//! and random rays 0.71 and 0.78 of the time, the dragon's 0.82 and 0.86, the conference room's
-//! 0.74 and 0.95, Sponza's 0.95 and 0.79.
+//! One thread, 300,000 rays, one set of sixteen against the interleaved scalar walks: the
+//! bunny's diffuse and random rays 0.71 and 0.78 of the time, the dragon's 0.82 and 0.86, the
+//! conference room's 0.74 and 0.95, Sponza's 0.95 and 0.79.
 //!
 //! `docs/traversal.md` says where a round's time goes and which changes to it were measured
 //! and dropped.
@@ -45,9 +51,7 @@ use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
-/// Lanes of one set of walks.
-const LANES: usize = 16;
-/// Sets of walks taking rounds in turn, so `SETS * LANES` walks in flight.
+/// Sets of walks taking rounds in turn, so `SETS * N` walks in flight.
 const SETS: usize = 2;
 /// Stack entries per lane: one push per level, plus the bottom entry.
 const STACK_DEPTH: usize = super::MAX_LEVELS as usize + 2;
@@ -55,61 +59,62 @@ const STACK_DEPTH: usize = super::MAX_LEVELS as usize + 2;
 /// One value per lane, aligned for a vector load.
 #[repr(C, align(64))]
 #[derive(Clone, Copy)]
-struct PerLane<T: Copy>([T; LANES]);
+struct PerLane<T: Copy, const N: usize>([T; N]);
 
-/// The walks of the sixteen lanes, structure of arrays: the vector part loads and stores whole
-/// rows, the scalar part (leaves, new rays) reads and writes single lanes.
-struct Walks {
+/// The walks of `N` lanes, structure of arrays: the vector part loads and stores whole
+/// rows, the scalar part (leaves, new rays) reads and writes single lanes. Lane masks are
+/// bits of a `u16` (`N` is at most 16).
+struct Walks<const N: usize> {
     /// The lanes with a walk.
     active: u16,
     /// The lanes at a leaf whose triangles were asked for in the previous round.
     staged: u16,
-    node: PerLane<u32>,
-    t0: PerLane<f32>,
-    t1: PerLane<f32>,
-    best_t: PerLane<f32>,
+    node: PerLane<u32, N>,
+    t0: PerLane<f32, N>,
+    t1: PerLane<f32, N>,
+    best_t: PerLane<f32, N>,
     /// Stack length per lane; entry 0 is a bottom entry whose node is [`DONE`].
-    stack_len: PerLane<u32>,
-    origin: [PerLane<f32>; 3],
-    direction: [PerLane<f32>; 3],
-    inv_dir: [PerLane<f32>; 3],
-    pad: PerLane<f32>,
-    tmin: PerLane<f32>,
+    stack_len: PerLane<u32, N>,
+    origin: [PerLane<f32, N>; 3],
+    direction: [PerLane<f32, N>; 3],
+    inv_dir: [PerLane<f32, N>; 3],
+    pad: PerLane<f32, N>,
+    tmin: PerLane<f32, N>,
     /// Per axis, the lanes whose direction is negative on it.
     negative: [u16; 3],
-    /// Per-lane stacks, entry `k` of lane `l` at row `k`, column `l`.
-    stack_node: Vec<PerLane<u32>>,
-    stack_t0: Vec<PerLane<f32>>,
-    stack_t1: Vec<PerLane<f32>>,
-    prepared: [PreparedRay; LANES],
-    best: [Option<Hit>; LANES],
-    ray: [usize; LANES],
+    /// Per-lane stacks, entry `k` of lane `l` at `k * N + l`.
+    stack_node: Vec<u32>,
+    stack_t0: Vec<f32>,
+    stack_t1: Vec<f32>,
+    prepared: [PreparedRay; N],
+    best: [Option<Hit>; N],
+    ray: [usize; N],
 }
 
-impl Walks {
-    fn new() -> Walks {
-        let zero = PerLane([0.0f32; LANES]);
+impl<const N: usize> Walks<N> {
+    fn new() -> Walks<N> {
+        let zero = PerLane([0.0f32; N]);
         let idle = PreparedRay::new(&Ray::new(Vec3::ZERO, Vec3::X));
         Walks {
             active: 0,
             staged: 0,
-            node: PerLane([DONE; LANES]),
+            node: PerLane([DONE; N]),
             t0: zero,
             t1: zero,
             best_t: zero,
-            stack_len: PerLane([0; LANES]),
+            stack_len: PerLane([0; N]),
             origin: [zero; 3],
             direction: [zero; 3],
             inv_dir: [zero; 3],
             pad: zero,
             tmin: zero,
             negative: [0; 3],
-            stack_node: vec![PerLane([DONE; LANES]); STACK_DEPTH],
-            stack_t0: vec![zero; STACK_DEPTH],
-            stack_t1: vec![zero; STACK_DEPTH],
-            prepared: [idle; LANES],
-            best: [None; LANES],
-            ray: [usize::MAX; LANES],
+            stack_node: vec![DONE; STACK_DEPTH * N],
+            stack_t0: vec![0.0; STACK_DEPTH * N],
+            stack_t1: vec![0.0; STACK_DEPTH * N],
+            prepared: [idle; N],
+            best: [None; N],
+            ray: [usize::MAX; N],
         }
     }
 
@@ -118,31 +123,90 @@ impl Walks {
     fn pop(&mut self, lane: usize) {
         let k = self.stack_len.0[lane] as usize - 1;
         self.stack_len.0[lane] = k as u32;
-        self.node.0[lane] = self.stack_node[k].0[lane];
-        self.t0.0[lane] = self.stack_t0[k].0[lane];
-        self.t1.0[lane] = self.stack_t1[k].0[lane];
+        let at = k * N + lane;
+        self.node.0[lane] = self.stack_node[at];
+        self.t0.0[lane] = self.stack_t0[at];
+        self.t1.0[lane] = self.stack_t1[at];
+    }
+
+    /// Pushes `(node, t0, t1)` on lane `lane`'s stack.
+    #[inline(always)]
+    fn push(&mut self, lane: usize, node: u32, t0: f32, t1: f32) {
+        let k = self.stack_len.0[lane] as usize;
+        self.stack_len.0[lane] = k as u32 + 1;
+        let at = k * N + lane;
+        self.stack_node[at] = node;
+        self.stack_t0[at] = t0;
+        self.stack_t1[at] = t1;
     }
 }
+
+/// The vector part of a round for one instruction set, `N` lanes wide. Every method must
+/// only be called from a function compiled with that set's features, into which it is inlined.
+trait LaneKernel<const N: usize> {
+    /// How a lane at a leaf tests its triangles.
+    const LEAF_WIDTH: LeafWidth;
+
+    /// One step of every active lane at an internal node, as `Walk::step_flat` takes it;
+    /// returns the active lanes at a leaf, which the round leaves alone.
+    ///
+    /// # Safety
+    /// The processor must have the kernel's features (the caller is compiled with them).
+    unsafe fn inner_round(tree: &KdTree, w: &mut Walks<N>) -> u16;
+
+    /// Asks for the node of every lane whose walk goes on (a lane with no walk or at the end
+    /// of one asks for the root); returns the lanes whose walk is over.
+    ///
+    /// # Safety
+    /// As for [`LaneKernel::inner_round`].
+    unsafe fn request_nodes(tree: &KdTree, w: &Walks<N>) -> u16;
+
+    /// Computes the set-up of the rays of `a`'s group in the lanes, or marks them `by_ray`
+    /// (set up one at a time by the single-ray functions).
+    ///
+    /// # Safety
+    /// As for [`LaneKernel::inner_round`].
+    unsafe fn set_up_lanes(tree: &KdTree, a: &mut Arrivals<'_, N>, rays: &[Ray]);
+}
+
+/// The sixteen-lane kernel, in AVX-512 registers.
+struct Avx512Lanes;
+
+/// The eight-lane kernel, in AVX2 registers.
+struct Avx2Lanes;
 
 impl KdTree {
     super::isa::avx512_copy! {
         /// Answers `rays[i]` for every `i` in `which` into `out[i]`, two sets of sixteen walks in
         /// the lanes of AVX-512 registers; with `ANY_HIT` each ray stops at its first hit, as
         /// [`KdTree::first_hit`] does, otherwise the answer is [`KdTree::intersect`]'s.
-        pub(super) fn trace_wide<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
-            self.trace_wide_inline::<ANY_HIT>(rays, which, out)
+        pub(super) fn trace_lanes_avx512<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
+            self.trace_lanes::<ANY_HIT, 16, Avx512Lanes>(rays, which, out)
         }
     }
 
-    /// [`KdTree::trace_wide`]'s body, inlined into that AVX-512 function so that the
+    super::isa::avx2_copy! {
+        /// [`KdTree::trace_lanes_avx512`] with two sets of eight walks in the lanes of AVX2
+        /// registers.
+        pub(super) fn trace_lanes_avx2<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
+            self.trace_lanes::<ANY_HIT, 8, Avx2Lanes>(rays, which, out)
+        }
+    }
+
+    /// The lane walks with kernel `K`, inlined into that kernel's copy (above) so that the
     /// intrinsics compile to single instructions.
     #[inline(always)]
-    fn trace_wide_inline<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
-        let mut sets: [Walks; SETS] = std::array::from_fn(|_| Walks::new());
+    fn trace_lanes<const ANY_HIT: bool, const N: usize, K: LaneKernel<N>>(
+        &self,
+        rays: &[Ray],
+        which: &[usize],
+        out: &mut [Option<Hit>],
+    ) {
+        let mut sets: [Walks<N>; SETS] = std::array::from_fn(|_| Walks::new());
         let mut pending = Arrivals::new(which);
         for w in &mut sets {
-            for lane in 0..LANES {
-                if self.start_lane(w, lane, rays, &mut pending, out) {
+            for lane in 0..N {
+                if self.start_lane::<N, K>(w, lane, rays, &mut pending, out) {
                     w.active |= 1 << lane;
                 }
             }
@@ -150,7 +214,7 @@ impl KdTree {
         while sets.iter().any(|w| w.active != 0) {
             for w in &mut sets {
                 if w.active != 0 {
-                    self.round::<ANY_HIT>(w, rays, &mut pending, out);
+                    self.round::<ANY_HIT, N, K>(w, rays, &mut pending, out);
                 }
             }
         }
@@ -161,57 +225,115 @@ impl KdTree {
     /// ended, and a request for the node of every other lane, which the other set's round gives
     /// time to arrive (see the module documentation).
     #[inline(always)]
-    fn round<const ANY_HIT: bool>(&self, w: &mut Walks, rays: &[Ray], pending: &mut Arrivals, out: &mut [Option<Hit>]) {
-        // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
-        let leaf = unsafe { self.inner_round(w) };
+    fn round<const ANY_HIT: bool, const N: usize, K: LaneKernel<N>>(
+        &self,
+        w: &mut Walks<N>,
+        rays: &[Ray],
+        pending: &mut Arrivals<'_, N>,
+        out: &mut [Option<Hit>],
+    ) {
+        // SAFETY: this function is only compiled into the kernel's copy (`trace_lanes`).
+        let leaf = unsafe { K::inner_round(self, w) };
         let arriving = leaf & !w.staged;
         for lane in set_bits(arriving as u32) {
             let node = self.nodes[w.node.0[lane] as usize];
             prefetch_all(self.leaf_rows.leaf(node).values());
         }
         for lane in set_bits((leaf & !arriving) as u32) {
-            self.leaf_lane::<ANY_HIT>(w, lane);
+            self.leaf_lane::<ANY_HIT, N>(w, lane, K::LEAF_WIDTH);
         }
         w.staged = arriving;
         // SAFETY: as above.
-        let done = unsafe { self.request_nodes(w) } & w.active;
+        let done = unsafe { K::request_nodes(self, w) } & w.active;
         for lane in set_bits(done as u32) {
             out[w.ray[lane]] = w.best[lane];
-            if !self.start_lane(w, lane, rays, pending, out) {
+            if !self.start_lane::<N, K>(w, lane, rays, pending, out) {
                 w.active &= !(1 << lane);
             }
         }
     }
 
-    /// Asks for the node of every lane whose walk goes on, sixteen prefetches without a loop
-    /// (a lane with no walk or at the end of one asks for the root); returns the lanes whose
-    /// walk is over. A loop over the lanes that tested each for the end of its walk before
-    /// its prefetch took about seven instructions per lane; one thread, 300,000 rays, against
-    /// it: the conference room's diffuse and random rays 0.93 and 0.96 of the time, Sponza's
-    /// random rays 0.96, the bunny's diffuse and random rays 0.97 and 0.99, the dragon's
-    /// 0.98-1.00.
-    ///
-    /// # Safety
-    /// The processor must have AVX-512 F (the caller is compiled with it).
+    /// Tests lane `lane`'s leaf, as `Walk::step_flat` does, `width` triangles at a time, and
+    /// pops its next node.
     #[inline(always)]
-    unsafe fn request_nodes(&self, w: &Walks) -> u16 {
-        unsafe {
-            let node = _mm512_load_si512(w.node.0.as_ptr().cast());
-            let done = _mm512_cmpeq_epi32_mask(node, _mm512_set1_epi32(DONE as i32));
-            let node = _mm512_mask_blend_epi32(done, node, _mm512_setzero_si512());
-            let base = _mm512_set1_epi64(self.nodes.as_ptr() as i64);
-            let low = _mm512_cvtepu32_epi64(_mm512_castsi512_si256(node));
-            let high = _mm512_cvtepu32_epi64(_mm512_extracti64x4_epi64::<1>(node));
-            let mut addresses = PerLane([0u64; LANES]);
-            let at = addresses.0.as_mut_ptr();
-            _mm512_store_si512(at.cast(), _mm512_add_epi64(base, _mm512_slli_epi64::<3>(low)));
-            _mm512_store_si512(at.add(LANES / 2).cast(), _mm512_add_epi64(base, _mm512_slli_epi64::<3>(high)));
-            for &a in &addresses.0 {
-                _mm_prefetch::<_MM_HINT_T0>(a as *const i8);
+    fn leaf_lane<const ANY_HIT: bool, const N: usize>(&self, w: &mut Walks<N>, lane: usize, width: LeafWidth) {
+        let node = self.nodes[w.node.0[lane] as usize];
+        // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
+        let leaf = if w.t0.0[lane] <= w.best_t.0[lane] { self.leaf_rows.leaf(node) } else { Leaf::EMPTY };
+        let (best_t, best) = (&mut w.best_t.0[lane], &mut w.best[lane]);
+        if test_leaf::<ANY_HIT>(&w.prepared[lane], leaf, w.tmin.0[lane], best_t, best, width) {
+            // The pop below then reaches the bottom entry: the walk is over.
+            w.stack_len.0[lane] = 1;
+        }
+        w.pop(lane);
+    }
+
+    /// Gives `lane` the next pending ray that enters the root box, answering the rays before
+    /// it that miss; false when none is left.
+    #[inline(always)]
+    fn start_lane<const N: usize, K: LaneKernel<N>>(
+        &self,
+        w: &mut Walks<N>,
+        lane: usize,
+        rays: &[Ray],
+        pending: &mut Arrivals<'_, N>,
+        out: &mut [Option<Hit>],
+    ) -> bool {
+        loop {
+            if pending.next == pending.group.len() && !self.set_up_next::<N, K>(pending, rays) {
+                return false;
             }
-            done
+            let k = pending.next;
+            pending.next += 1;
+            let (i, bit) = (pending.group[k], 1u16 << k);
+            let ray = &rays[i];
+            let set_up = if pending.by_ray & bit != 0 {
+                TraversalRay::entering(self, ray)
+                    .map(|(tr, t0, t1)| (tr.inv_dir, tr.pad, t0, t1, PreparedRay::new(ray)))
+            } else {
+                (pending.enters & bit != 0).then(|| pending.set_up(k, ray))
+            };
+            let Some((inv_dir, pad, t0, t1, prepared)) = set_up else {
+                out[i] = None;
+                continue;
+            };
+            let bit = 1u16 << lane;
+            for (a, inv) in inv_dir.into_iter().enumerate() {
+                w.origin[a].0[lane] = ray.origin[a];
+                w.direction[a].0[lane] = ray.direction[a];
+                w.inv_dir[a].0[lane] = inv;
+                w.negative[a] = if ray.direction[a] < 0.0 { w.negative[a] | bit } else { w.negative[a] & !bit };
+            }
+            w.pad.0[lane] = pad;
+            w.tmin.0[lane] = ray.tmin;
+            w.best_t.0[lane] = ray.tmax;
+            (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
+            w.node.0[lane] = 0;
+            w.stack_len.0[lane] = 1;
+            w.prepared[lane] = prepared;
+            w.best[lane] = None;
+            w.ray[lane] = i;
+            return true;
         }
     }
+
+    /// Takes up to `N` more pending rays and computes their set-up in the lanes; false when
+    /// none is left.
+    #[inline(always)]
+    fn set_up_next<const N: usize, K: LaneKernel<N>>(&self, a: &mut Arrivals<'_, N>, rays: &[Ray]) -> bool {
+        (a.group, a.rest) = a.rest.split_at(a.rest.len().min(N));
+        a.next = 0;
+        if a.group.is_empty() {
+            return false;
+        }
+        // SAFETY: this function is only compiled into the kernel's copy (`trace_lanes`).
+        unsafe { K::set_up_lanes(self, a, rays) };
+        true
+    }
+}
+
+impl LaneKernel<16> for Avx512Lanes {
+    const LEAF_WIDTH: LeafWidth = LeafWidth::Sixteen;
 
     /// One step of every active lane at an internal node, as `Walk::step_flat` takes it;
     /// returns the active lanes at a leaf, which the round leaves alone.
@@ -219,16 +341,16 @@ impl KdTree {
     /// # Safety
     /// The processor must have AVX-512 F (the caller is compiled with it).
     #[inline(always)]
-    unsafe fn inner_round(&self, w: &mut Walks) -> u16 {
+    unsafe fn inner_round(tree: &KdTree, w: &mut Walks<16>) -> u16 {
         let active = w.active;
         unsafe {
             let one = _mm512_set1_epi32(1);
             let three = _mm512_set1_epi32(3);
-            let tail = _mm512_set1_epi32(self.empty_tail as i32);
+            let tail = _mm512_set1_epi32(tree.empty_tail as i32);
             let infinity = _mm512_set1_ps(f32::INFINITY);
             let lane_ids = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
             // A node is two 32-bit words, the payload (split or first index) and the flags.
-            let words = self.nodes.as_ptr().cast::<i32>();
+            let words = tree.nodes.as_ptr().cast::<i32>();
             let node = _mm512_load_si512(w.node.0.as_ptr().cast());
             let twice = _mm512_slli_epi32::<1>(node);
             let payload = _mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), active, twice, words);
@@ -270,8 +392,8 @@ impl KdTree {
             let mut needs_second = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(near, t1);
             let unsplit = inner & !_mm512_cmp_ps_mask::<_CMP_LT_OQ>(magnitude, infinity);
             if unsplit != 0 {
-                let mut axes = PerLane([0u32; LANES]);
-                let mut splits = PerLane([0f32; LANES]);
+                let mut axes = PerLane([0u32; 16]);
+                let mut splits = PerLane([0f32; 16]);
                 _mm512_store_si512(axes.0.as_mut_ptr().cast(), axis);
                 _mm512_store_ps(splits.0.as_mut_ptr(), split);
                 let (first, second) = unsplit_choice(w, unsplit, &axes.0, &splits.0);
@@ -294,8 +416,8 @@ impl KdTree {
             let stack_len = _mm512_load_si512(w.stack_len.0.as_ptr().cast());
             let slot = _mm512_add_epi32(_mm512_slli_epi32::<4>(stack_len), lane_ids);
             let stack_node = w.stack_node.as_mut_ptr().cast::<i32>();
-            let stack_t0 = w.stack_t0.as_mut_ptr().cast::<f32>();
-            let stack_t1 = w.stack_t1.as_mut_ptr().cast::<f32>();
+            let stack_t0 = w.stack_t0.as_mut_ptr();
+            let stack_t1 = w.stack_t1.as_mut_ptr();
             _mm512_mask_i32scatter_epi32::<4>(stack_node, push, slot, second);
             _mm512_mask_i32scatter_ps::<4>(stack_t0, push, slot, _mm512_max_ps(t0, near));
             _mm512_mask_i32scatter_ps::<4>(stack_t1, push, slot, t1);
@@ -318,81 +440,32 @@ impl KdTree {
         }
     }
 
-    /// Tests lane `lane`'s leaf, as `Walk::step_flat` does, and pops its next node.
+    /// Sixteen prefetches without a loop. A loop over the lanes that tested each for the end of its walk before
+    /// its prefetch took about seven instructions per lane; one thread, 300,000 rays, against
+    /// it: the conference room's diffuse and random rays 0.93 and 0.96 of the time, Sponza's
+    /// random rays 0.96, the bunny's diffuse and random rays 0.97 and 0.99, the dragon's
+    /// 0.98-1.00.
+    ///
+    /// # Safety
+    /// The processor must have AVX-512 F (the caller is compiled with it).
     #[inline(always)]
-    fn leaf_lane<const ANY_HIT: bool>(&self, w: &mut Walks, lane: usize) {
-        let node = self.nodes[w.node.0[lane] as usize];
-        // A leaf that starts beyond the closest hit is a stale stack entry: skipped.
-        let leaf = if w.t0.0[lane] <= w.best_t.0[lane] { self.leaf_rows.leaf(node) } else { Leaf::EMPTY };
-        let (best_t, best) = (&mut w.best_t.0[lane], &mut w.best[lane]);
-        if test_leaf::<ANY_HIT>(&w.prepared[lane], leaf, w.tmin.0[lane], best_t, best, LeafWidth::Sixteen) {
-            // The pop below then reaches the bottom entry: the walk is over.
-            w.stack_len.0[lane] = 1;
-        }
-        w.pop(lane);
-    }
-
-    /// Gives `lane` the next pending ray that enters the root box, answering the rays before
-    /// it that miss; false when none is left.
-    #[inline(always)]
-    fn start_lane(
-        &self,
-        w: &mut Walks,
-        lane: usize,
-        rays: &[Ray],
-        pending: &mut Arrivals,
-        out: &mut [Option<Hit>],
-    ) -> bool {
-        loop {
-            if pending.next == pending.group.len() && !self.set_up_next(pending, rays) {
-                return false;
+    unsafe fn request_nodes(tree: &KdTree, w: &Walks<16>) -> u16 {
+        unsafe {
+            let node = _mm512_load_si512(w.node.0.as_ptr().cast());
+            let done = _mm512_cmpeq_epi32_mask(node, _mm512_set1_epi32(DONE as i32));
+            let node = _mm512_mask_blend_epi32(done, node, _mm512_setzero_si512());
+            let base = _mm512_set1_epi64(tree.nodes.as_ptr() as i64);
+            let low = _mm512_cvtepu32_epi64(_mm512_castsi512_si256(node));
+            let high = _mm512_cvtepu32_epi64(_mm512_extracti64x4_epi64::<1>(node));
+            let mut addresses = PerLane([0u64; 16]);
+            let at = addresses.0.as_mut_ptr();
+            _mm512_store_si512(at.cast(), _mm512_add_epi64(base, _mm512_slli_epi64::<3>(low)));
+            _mm512_store_si512(at.add(8).cast(), _mm512_add_epi64(base, _mm512_slli_epi64::<3>(high)));
+            for &a in &addresses.0 {
+                _mm_prefetch::<_MM_HINT_T0>(a as *const i8);
             }
-            let k = pending.next;
-            pending.next += 1;
-            let (i, bit) = (pending.group[k], 1u16 << k);
-            let ray = &rays[i];
-            let set_up = if pending.by_ray & bit != 0 {
-                TraversalRay::entering(self, ray)
-                    .map(|(tr, t0, t1)| (tr.inv_dir, tr.pad, t0, t1, PreparedRay::new(ray)))
-            } else {
-                (pending.enters & bit != 0).then(|| pending.set_up(k, ray))
-            };
-            let Some((inv_dir, pad, t0, t1, prepared)) = set_up else {
-                out[i] = None;
-                continue;
-            };
-            let bit = 1u16 << lane;
-            for (a, inv) in inv_dir.into_iter().enumerate() {
-                w.origin[a].0[lane] = ray.origin[a];
-                w.direction[a].0[lane] = ray.direction[a];
-                w.inv_dir[a].0[lane] = inv;
-                w.negative[a] = if ray.direction[a] < 0.0 { w.negative[a] | bit } else { w.negative[a] & !bit };
-            }
-            w.pad.0[lane] = pad;
-            w.tmin.0[lane] = ray.tmin;
-            w.best_t.0[lane] = ray.tmax;
-            (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
-            w.node.0[lane] = 0;
-            w.stack_len.0[lane] = 1;
-            w.prepared[lane] = prepared;
-            w.best[lane] = None;
-            w.ray[lane] = i;
-            return true;
+            done
         }
-    }
-
-    /// Takes up to sixteen more pending rays and computes their set-up in the lanes; false
-    /// when none is left.
-    #[inline(always)]
-    fn set_up_next(&self, a: &mut Arrivals, rays: &[Ray]) -> bool {
-        (a.group, a.rest) = a.rest.split_at(a.rest.len().min(LANES));
-        a.next = 0;
-        if a.group.is_empty() {
-            return false;
-        }
-        // SAFETY: this function is only compiled into `trace_wide`, which has AVX-512 F.
-        unsafe { self.set_up_lanes(a, rays) };
-        true
     }
 
     /// What `TraversalRay::entering` and `PreparedRay::new` compute, for the rays of `a` in the
@@ -405,17 +478,9 @@ impl KdTree {
     /// # Safety
     /// The processor must have AVX-512 F (the caller is compiled with it).
     #[inline(always)]
-    unsafe fn set_up_lanes(&self, a: &mut Arrivals, rays: &[Ray]) {
+    unsafe fn set_up_lanes(tree: &KdTree, a: &mut Arrivals<'_, 16>, rays: &[Ray]) {
         unsafe {
-            // The rays' eight floats by row, the last ray repeated in the unused lanes.
-            let mut rows = [PerLane([0f32; LANES]); 8];
-            for lane in 0..LANES {
-                let r = &rays[a.group[lane.min(a.group.len() - 1)]];
-                let values = [r.origin.x, r.origin.y, r.origin.z, r.direction.x, r.direction.y, r.direction.z];
-                for (row, v) in rows.iter_mut().zip(values.into_iter().chain([r.tmin, r.tmax])) {
-                    row.0[lane] = v;
-                }
-            }
+            let rows = a.rows(rays);
             // Macros rather than closures, as in `inner_round`.
             macro_rules! row {
                 ($k:expr) => {
@@ -442,7 +507,7 @@ impl KdTree {
             for v in inv_dir {
                 plain &= finite!(v);
             }
-            if self.root_box.is_empty() {
+            if tree.root_box.is_empty() {
                 plain = 0;
             }
             // TraversalRay::new: the origin's and the direction's largest magnitudes.
@@ -451,7 +516,7 @@ impl KdTree {
                     _mm512_max_ps(_mm512_max_ps(_mm512_abs_ps($v[0]), _mm512_abs_ps($v[1])), _mm512_abs_ps($v[2]))
                 };
             }
-            let scale = _mm512_add_ps(magnitude!(o), _mm512_set1_ps(self.scene_scale));
+            let scale = _mm512_add_ps(magnitude!(o), _mm512_set1_ps(tree.scene_scale));
             let pad = _mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(TRIANGLE_ERROR), scale), magnitude!(d));
             macro_rules! pad_at {
                 ($t:expr) => {
@@ -463,8 +528,8 @@ impl KdTree {
             // MINPS return their second operand then, so the running bound goes second.
             let (mut t0, mut t1) = (tmin, tmax);
             for axis in 0..3 {
-                let low = _mm512_set1_ps(self.root_box.min[axis]);
-                let high = _mm512_set1_ps(self.root_box.max[axis]);
+                let low = _mm512_set1_ps(tree.root_box.min[axis]);
+                let high = _mm512_set1_ps(tree.root_box.max[axis]);
                 let near = _mm512_mul_ps(_mm512_sub_ps(low, o[axis]), inv_dir[axis]);
                 let far = _mm512_mul_ps(_mm512_sub_ps(high, o[axis]), inv_dir[axis]);
                 let (near, far) = (_mm512_min_ps(near, far), _mm512_max_ps(near, far));
@@ -520,30 +585,295 @@ impl KdTree {
     }
 }
 
-/// The rays not yet given to a lane, and the set-up of the next (up to) sixteen of them,
-/// computed in the lanes by [`KdTree::set_up_lanes`].
-struct Arrivals<'a> {
+impl LaneKernel<8> for Avx2Lanes {
+    const LEAF_WIDTH: LeafWidth = LeafWidth::EightAvx2;
+
+    /// [`Avx512Lanes::inner_round`] in eight lanes, with the same operations on the same
+    /// numbers. The masks live in vector lanes (all ones or all zeros) and become bits where
+    /// the shared part needs them; the far children are pushed with scalar stores (AVX2 has
+    /// no scatter).
+    #[inline(always)]
+    unsafe fn inner_round(tree: &KdTree, w: &mut Walks<8>) -> u16 {
+        unsafe {
+            let zero = _mm256_setzero_si256();
+            let one = _mm256_set1_epi32(1);
+            let three = _mm256_set1_epi32(3);
+            // Child indices are below 2^30, so a signed comparison with the tail clamped to
+            // i32::MAX is the unsigned one of the other kernel.
+            let tail = _mm256_set1_epi32(tree.empty_tail.min(i32::MAX as u32) as i32);
+            let infinity = _mm256_set1_ps(f32::INFINITY);
+            let lane_ids = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            let lane_bits = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+            // Bits of a lane mask to a vector mask, and back. Macros rather than closures: a
+            // closure is a function of its own, compiled without the caller's features.
+            macro_rules! vector_mask {
+                ($bits:expr) => {
+                    _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_set1_epi32($bits as i32), lane_bits), lane_bits)
+                };
+            }
+            macro_rules! bits {
+                ($mask:expr) => {
+                    _mm256_movemask_ps(_mm256_castsi256_ps($mask)) as u16
+                };
+            }
+            macro_rules! float_mask {
+                ($float:expr) => {
+                    _mm256_castps_si256($float)
+                };
+            }
+            let active = vector_mask!(w.active);
+            let words = tree.nodes.as_ptr().cast::<i32>();
+            let node = _mm256_load_si256(w.node.0.as_ptr().cast());
+            let twice = _mm256_slli_epi32::<1>(node);
+            let payload = _mm256_mask_i32gather_epi32::<4>(zero, words, twice, active);
+            let flags = _mm256_mask_i32gather_epi32::<4>(zero, words, _mm256_add_epi32(twice, one), active);
+            let axis = _mm256_and_si256(flags, three);
+            let leaf = _mm256_and_si256(_mm256_cmpeq_epi32(axis, three), active);
+            let inner = _mm256_andnot_si256(leaf, active);
+            let inner_bits = bits!(inner);
+            if inner_bits == 0 {
+                return bits!(leaf);
+            }
+            // The ray's values on each lane's split axis.
+            let on_x = _mm256_cmpeq_epi32(axis, zero);
+            let on_y = _mm256_cmpeq_epi32(axis, one);
+            macro_rules! on_axis {
+                ($rows:expr) => {{
+                    let x = _mm256_load_ps($rows[0].0.as_ptr());
+                    let y = _mm256_load_ps($rows[1].0.as_ptr());
+                    let z = _mm256_load_ps($rows[2].0.as_ptr());
+                    let yz = _mm256_blendv_ps(z, y, _mm256_castsi256_ps(on_y));
+                    _mm256_blendv_ps(yz, x, _mm256_castsi256_ps(on_x))
+                }};
+            }
+            let origin = on_axis!(w.origin);
+            let inv_dir = on_axis!(w.inv_dir);
+            let (x_bits, y_bits) = (bits!(on_x), bits!(on_y));
+            let z_bits = !(x_bits | y_bits);
+            let negative = vector_mask!((x_bits & w.negative[0]) | (y_bits & w.negative[1]) | (z_bits & w.negative[2]));
+            let split = _mm256_castsi256_ps(payload);
+            let t_split = _mm256_mul_ps(_mm256_sub_ps(split, origin), inv_dir);
+            let magnitude = _mm256_and_ps(t_split, _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX)));
+            let pad =
+                _mm256_add_ps(_mm256_load_ps(w.pad.0.as_ptr()), _mm256_mul_ps(_mm256_set1_ps(SPLIT_ERROR), magnitude));
+            let mut near = _mm256_sub_ps(t_split, pad);
+            let mut far = _mm256_add_ps(t_split, pad);
+            let t0 = _mm256_load_ps(w.t0.0.as_ptr());
+            let t1 = _mm256_load_ps(w.t1.0.as_ptr());
+            let mut needs_first = float_mask!(_mm256_cmp_ps::<_CMP_GE_OQ>(far, t0));
+            let mut needs_second = float_mask!(_mm256_cmp_ps::<_CMP_LE_OQ>(near, t1));
+            let unsplit = inner_bits & !bits!(float_mask!(_mm256_cmp_ps::<_CMP_LT_OQ>(magnitude, infinity)));
+            if unsplit != 0 {
+                let mut axes = PerLane([0u32; 8]);
+                let mut splits = PerLane([0f32; 8]);
+                _mm256_store_si256(axes.0.as_mut_ptr().cast(), axis);
+                _mm256_store_ps(splits.0.as_mut_ptr(), split);
+                let (first, second) = unsplit_choice(w, unsplit, &axes.0, &splits.0);
+                let unsplit = vector_mask!(unsplit);
+                needs_first = _mm256_or_si256(_mm256_andnot_si256(unsplit, needs_first), vector_mask!(first));
+                needs_second = _mm256_or_si256(_mm256_andnot_si256(unsplit, needs_second), vector_mask!(second));
+                let unsplit = _mm256_castsi256_ps(unsplit);
+                near = _mm256_blendv_ps(near, _mm256_set1_ps(f32::NEG_INFINITY), unsplit);
+                far = _mm256_blendv_ps(far, infinity, unsplit);
+            }
+            // A node that starts beyond the closest hit needs nothing (a stale stack entry).
+            let best_t = _mm256_load_ps(w.best_t.0.as_ptr());
+            let alive = _mm256_and_si256(inner, float_mask!(_mm256_cmp_ps::<_CMP_LE_OQ>(t0, best_t)));
+            needs_first = _mm256_and_si256(needs_first, alive);
+            needs_second = _mm256_and_si256(needs_second, alive);
+            let both = _mm256_and_si256(needs_first, needs_second);
+            let left = _mm256_add_epi32(node, one);
+            let right = _mm256_srli_epi32::<2>(flags);
+            let first = _mm256_blendv_epi8(left, right, negative);
+            let second = _mm256_blendv_epi8(right, left, negative);
+            // Push the far child where both are needed and it is stored.
+            let push = bits!(_mm256_and_si256(both, _mm256_cmpgt_epi32(tail, second)));
+            if push != 0 {
+                let mut pushed = (PerLane([0u32; 8]), PerLane([0f32; 8]), PerLane([0f32; 8]));
+                _mm256_store_si256(pushed.0.0.as_mut_ptr().cast(), second);
+                _mm256_store_ps(pushed.1.0.as_mut_ptr(), _mm256_max_ps(t0, near));
+                _mm256_store_ps(pushed.2.0.as_mut_ptr(), t1);
+                for lane in set_bits(push as u32) {
+                    w.push(lane, pushed.0.0[lane], pushed.1.0[lane], pushed.2.0[lane]);
+                }
+            }
+            // Go on to the nearer needed child, or pop where no child is needed.
+            let next = _mm256_blendv_epi8(second, first, needs_first);
+            let goes_on = _mm256_and_si256(_mm256_or_si256(needs_first, needs_second), _mm256_cmpgt_epi32(tail, next));
+            let pops = _mm256_andnot_si256(goes_on, inner);
+            let t1_next = _mm256_blendv_ps(t1, _mm256_min_ps(t1, far), _mm256_castsi256_ps(both));
+            // A popping lane's mask is -1: adding it takes one off the stack length.
+            let stack_len = _mm256_add_epi32(_mm256_load_si256(w.stack_len.0.as_ptr().cast()), pops);
+            let top = _mm256_add_epi32(_mm256_slli_epi32::<3>(stack_len), lane_ids);
+            let node_next = _mm256_mask_i32gather_epi32::<4>(next, w.stack_node.as_ptr().cast(), top, pops);
+            let pops = _mm256_castsi256_ps(pops);
+            let t0_next = _mm256_mask_i32gather_ps::<4>(t0, w.stack_t0.as_ptr(), top, pops);
+            let t1_next = _mm256_mask_i32gather_ps::<4>(t1_next, w.stack_t1.as_ptr(), top, pops);
+            _mm256_store_si256(w.node.0.as_mut_ptr().cast(), _mm256_blendv_epi8(node, node_next, inner));
+            let inner_float = _mm256_castsi256_ps(inner);
+            _mm256_store_ps(w.t0.0.as_mut_ptr(), _mm256_blendv_ps(t0, t0_next, inner_float));
+            _mm256_store_ps(w.t1.0.as_mut_ptr(), _mm256_blendv_ps(t1, t1_next, inner_float));
+            _mm256_store_si256(w.stack_len.0.as_mut_ptr().cast(), stack_len);
+            bits!(leaf)
+        }
+    }
+
+    /// Eight prefetches, the lanes at the end of a walk (or with none) asking for the root.
+    #[inline(always)]
+    unsafe fn request_nodes(tree: &KdTree, w: &Walks<8>) -> u16 {
+        unsafe {
+            let node = _mm256_load_si256(w.node.0.as_ptr().cast());
+            let done = _mm256_cmpeq_epi32(node, _mm256_set1_epi32(DONE as i32));
+            let mut index = PerLane([0u32; 8]);
+            _mm256_store_si256(index.0.as_mut_ptr().cast(), _mm256_andnot_si256(done, node));
+            for &i in &index.0 {
+                _mm_prefetch::<_MM_HINT_T0>(tree.nodes.as_ptr().wrapping_add(i as usize).cast());
+            }
+            _mm256_movemask_ps(_mm256_castsi256_ps(done)) as u16
+        }
+    }
+
+    /// [`Avx512Lanes::set_up_lanes`] in eight lanes, with the same operations on the same
+    /// numbers.
+    #[inline(always)]
+    unsafe fn set_up_lanes(tree: &KdTree, a: &mut Arrivals<'_, 8>, rays: &[Ray]) {
+        unsafe {
+            let rows = a.rows(rays);
+            // Macros rather than closures, as in `inner_round`.
+            macro_rules! row {
+                ($k:expr) => {
+                    _mm256_load_ps(rows[$k].0.as_ptr())
+                };
+            }
+            let (o, d) = ([row!(0), row!(1), row!(2)], [row!(3), row!(4), row!(5)]);
+            let (tmin, tmax) = (row!(6), row!(7));
+            let infinity = _mm256_set1_ps(f32::INFINITY);
+            let one = _mm256_set1_ps(1.0);
+            let sign_off = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+            macro_rules! abs {
+                ($v:expr) => {
+                    _mm256_and_ps($v, sign_off)
+                };
+            }
+            macro_rules! finite {
+                ($v:expr) => {
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(abs!($v), infinity)
+                };
+            }
+            // The ray is valid and every direction component non-zero (so no `direction == 0`
+            // branch of the clip is taken).
+            let mut plain = _mm256_cmp_ps::<_CMP_LE_OQ>(tmin, tmax);
+            for axis in 0..3 {
+                plain = _mm256_and_ps(plain, _mm256_and_ps(finite!(o[axis]), finite!(d[axis])));
+                plain = _mm256_and_ps(plain, _mm256_cmp_ps::<_CMP_NEQ_OQ>(d[axis], _mm256_setzero_ps()));
+            }
+            let inv_dir = [_mm256_div_ps(one, d[0]), _mm256_div_ps(one, d[1]), _mm256_div_ps(one, d[2])];
+            for v in inv_dir {
+                plain = _mm256_and_ps(plain, finite!(v));
+            }
+            // TraversalRay::new: the origin's and the direction's largest magnitudes.
+            macro_rules! magnitude {
+                ($v:expr) => {
+                    _mm256_max_ps(_mm256_max_ps(abs!($v[0]), abs!($v[1])), abs!($v[2]))
+                };
+            }
+            let scale = _mm256_add_ps(magnitude!(o), _mm256_set1_ps(tree.scene_scale));
+            let pad = _mm256_div_ps(_mm256_mul_ps(_mm256_set1_ps(TRIANGLE_ERROR), scale), magnitude!(d));
+            macro_rules! pad_at {
+                ($t:expr) => {
+                    _mm256_add_ps(pad, _mm256_mul_ps(_mm256_set1_ps(SPLIT_ERROR), abs!($t)))
+                };
+            }
+            // TraversalRay::clip against the root box, the running bound second (see the
+            // other kernel).
+            let (mut t0, mut t1) = (tmin, tmax);
+            for axis in 0..3 {
+                let low = _mm256_set1_ps(tree.root_box.min[axis]);
+                let high = _mm256_set1_ps(tree.root_box.max[axis]);
+                let near = _mm256_mul_ps(_mm256_sub_ps(low, o[axis]), inv_dir[axis]);
+                let far = _mm256_mul_ps(_mm256_sub_ps(high, o[axis]), inv_dir[axis]);
+                let (near, far) = (_mm256_min_ps(near, far), _mm256_max_ps(near, far));
+                t0 = _mm256_max_ps(_mm256_sub_ps(near, pad_at!(near)), t0);
+                t1 = _mm256_min_ps(_mm256_add_ps(far, pad_at!(far)), t1);
+            }
+            let enters = _mm256_and_ps(
+                _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(t0, t1), _mm256_cmp_ps::<_CMP_LT_OQ>(t0, infinity)),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(t1, _mm256_set1_ps(f32::NEG_INFINITY)),
+            );
+            // PreparedRay::new: the dominant axis kz (x on ties with y and z, then y on ties
+            // with z), kx and ky after it, swapped where the direction points down kz.
+            let m = [abs!(d[0]), abs!(d[1]), abs!(d[2])];
+            let x_major = _mm256_castps_si256(_mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(m[0], m[1]),
+                _mm256_cmp_ps::<_CMP_GE_OQ>(m[0], m[2]),
+            ));
+            let y_major = _mm256_andnot_si256(x_major, _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GE_OQ>(m[1], m[2])));
+            // The axis `x`, `y` or `z` by the lane's dominant axis.
+            macro_rules! by_major {
+                ($x:expr, $y:expr, $z:expr) => {
+                    _mm256_blendv_epi8(
+                        _mm256_blendv_epi8(_mm256_set1_epi32($z), _mm256_set1_epi32($y), y_major),
+                        _mm256_set1_epi32($x),
+                        x_major,
+                    )
+                };
+            }
+            // The direction's component on each lane's axis `k`.
+            macro_rules! on_axis {
+                ($k:expr) => {{
+                    let is_x = _mm256_castsi256_ps(_mm256_cmpeq_epi32($k, _mm256_setzero_si256()));
+                    let is_y = _mm256_castsi256_ps(_mm256_cmpeq_epi32($k, _mm256_set1_epi32(1)));
+                    _mm256_blendv_ps(_mm256_blendv_ps(d[2], d[1], is_y), d[0], is_x)
+                }};
+            }
+            let kz = by_major!(0, 1, 2);
+            let (kx, ky) = (by_major!(1, 2, 0), by_major!(2, 0, 1));
+            let d_kz = on_axis!(kz);
+            let down = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LT_OQ>(d_kz, _mm256_setzero_ps()));
+            let (kx, ky) = (_mm256_blendv_epi8(kx, ky, down), _mm256_blendv_epi8(ky, kx, down));
+            let shear =
+                [_mm256_div_ps(on_axis!(kx), d_kz), _mm256_div_ps(on_axis!(ky), d_kz), _mm256_div_ps(one, d_kz)];
+            for axis in 0..3 {
+                _mm256_store_ps(a.inv_dir[axis].0.as_mut_ptr(), inv_dir[axis]);
+                _mm256_store_ps(a.shear[axis].0.as_mut_ptr(), shear[axis]);
+            }
+            for (row, k) in a.axes.iter_mut().zip([kx, ky, kz]) {
+                _mm256_store_si256(row.0.as_mut_ptr().cast(), k);
+            }
+            _mm256_store_ps(a.pad.0.as_mut_ptr(), pad);
+            _mm256_store_ps(a.t0.0.as_mut_ptr(), t0);
+            _mm256_store_ps(a.t1.0.as_mut_ptr(), t1);
+            let plain = if tree.root_box.is_empty() { 0 } else { _mm256_movemask_ps(plain) as u16 };
+            a.by_ray = !plain;
+            a.enters = _mm256_movemask_ps(enters) as u16;
+        }
+    }
+}
+
+/// The rays not yet given to a lane, and the set-up of the next (up to) `N` of them, computed
+/// in the lanes by [`LaneKernel::set_up_lanes`].
+struct Arrivals<'a, const N: usize> {
     /// The rays after the current group.
     rest: &'a [usize],
-    /// The current group (at most sixteen rays), and how many of them have gone to a lane or
+    /// The current group (at most `N` rays), and how many of them have gone to a lane or
     /// been answered as misses.
     group: &'a [usize],
     next: usize,
     /// The rays that enter the root box, and those set up one by one instead.
     enters: u16,
     by_ray: u16,
-    inv_dir: [PerLane<f32>; 3],
-    pad: PerLane<f32>,
-    t0: PerLane<f32>,
-    t1: PerLane<f32>,
+    inv_dir: [PerLane<f32, N>; 3],
+    pad: PerLane<f32, N>,
+    t0: PerLane<f32, N>,
+    t1: PerLane<f32, N>,
     /// kx, ky, kz of the triangle test's axis permutation, and its shear.
-    axes: [PerLane<u32>; 3],
-    shear: [PerLane<f32>; 3],
+    axes: [PerLane<u32, N>; 3],
+    shear: [PerLane<f32, N>; 3],
 }
 
-impl<'a> Arrivals<'a> {
-    fn new(which: &'a [usize]) -> Arrivals<'a> {
-        let zero = PerLane([0.0f32; LANES]);
+impl<'a, const N: usize> Arrivals<'a, N> {
+    fn new(which: &'a [usize]) -> Arrivals<'a, N> {
+        let zero = PerLane([0.0f32; N]);
         Arrivals {
             rest: which,
             group: &[],
@@ -554,9 +884,24 @@ impl<'a> Arrivals<'a> {
             pad: zero,
             t0: zero,
             t1: zero,
-            axes: [PerLane([0; LANES]); 3],
+            axes: [PerLane([0; N]); 3],
             shear: [zero; 3],
         }
+    }
+
+    /// The group's rays' eight floats by row (origin, direction, `tmin`, `tmax`), the last ray
+    /// repeated in the unused lanes.
+    #[inline(always)]
+    fn rows(&self, rays: &[Ray]) -> [PerLane<f32, N>; 8] {
+        let mut rows = [PerLane([0f32; N]); 8];
+        for lane in 0..N {
+            let r = &rays[self.group[lane.min(self.group.len() - 1)]];
+            let values = [r.origin.x, r.origin.y, r.origin.z, r.direction.x, r.direction.y, r.direction.z];
+            for (row, v) in rows.iter_mut().zip(values.into_iter().chain([r.tmin, r.tmax])) {
+                row.0[lane] = v;
+            }
+        }
+        rows
     }
 
     /// The set-up of ray `k` of the group (`ray`), as `TraversalRay::entering` and
@@ -564,7 +909,7 @@ impl<'a> Arrivals<'a> {
     /// interval inside the root box and its prepared form.
     #[inline(always)]
     fn set_up(&self, k: usize, ray: &Ray) -> ([f32; 3], f32, f32, f32, PreparedRay) {
-        let row = |rows: &[PerLane<f32>; 3]| [rows[0].0[k], rows[1].0[k], rows[2].0[k]];
+        let row = |rows: &[PerLane<f32, N>; 3]| [rows[0].0[k], rows[1].0[k], rows[2].0[k]];
         let axes = [0, 1, 2].map(|axis| self.axes[axis].0[k] as usize);
         let prepared = PreparedRay::from_parts(ray.origin, ray.direction, axes, row(&self.shear));
         (row(&self.inv_dir), self.pad.0[k], self.t0.0[k], self.t1.0[k], prepared)
@@ -574,7 +919,7 @@ impl<'a> Arrivals<'a> {
 /// The lanes of `unsplit`, whose split distance is not finite, that need the first child and
 /// those that need the second, from the single-ray choice (`unsplit_sides`).
 #[cold]
-fn unsplit_choice(w: &Walks, unsplit: u16, axes: &[u32; LANES], splits: &[f32; LANES]) -> (u16, u16) {
+fn unsplit_choice<const N: usize>(w: &Walks<N>, unsplit: u16, axes: &[u32; N], splits: &[f32; N]) -> (u16, u16) {
     let (mut first, mut second) = (0u16, 0u16);
     for lane in set_bits(unsplit as u32) {
         let a = axes[lane] as usize;
