@@ -48,6 +48,10 @@ enum Command {
     /// Render the mesh, or a heatmap of the traversal cost, as PNG.
     Render(RenderArgs),
     /// Ray throughput of kdray against brute force and the competitor engines compiled in.
+    ///
+    /// The environment variable KDRAY_ISA (baseline, avx2 or avx512) picks kdray's copy of the
+    /// query loops, and KDRAY_EMBREE_CONFIG is passed on to Embree's rtcNewDevice (isa=avx2,
+    /// say, for its AVX2 kernels).
     Bench(BenchArgs),
     /// Build time, tree shape and memory per strategy (and Embree's build, if compiled in).
     BenchBuild(BenchBuildArgs),

@@ -21,7 +21,7 @@
 //! between the copy and them is `#[inline(always)]`, and the generic loops avoid closures and
 //! iterator adapters (`map`, `fold`) over lane values: a closure that the compiler does not
 //! inline is a function of its own, compiled without the features, in which each operation
-//! became a call (the AVX2 copy's eight-ray packets were 1.6x-6x slower than four-ray ones
+//! became a call (the AVX2 copy's eight-ray packets were 1.6x-6.2x slower than four-ray ones
 //! until those closures went).
 
 use std::sync::atomic::{AtomicU8, Ordering::Relaxed};
