@@ -11,12 +11,12 @@
 //! in the next, so that the load overlaps with the other lanes' steps. A lane whose walk ends
 //! takes the next ray.
 //!
-//! Two such sets of walks take rounds in turn. At the end of its round a set asks for
-//! the node each of its lanes goes to next, and the other set's round gives those loads time to
-//! arrive before the gather; with one set the gather came right after the requests. One thread,
-//! 300,000 rays, two sets of sixteen against one: the dragon's diffuse and random rays
-//! 0.82-0.88 and 0.87-0.91 of the time, the others within noise (0.95-1.03); three and four
-//! sets were no faster than two.
+//! Two such sets of sixteen walks take rounds in turn (four sets of eight with AVX2). At the
+//! end of its round a set asks for the node each of its lanes goes to next, and the other
+//! sets' rounds give those loads time to arrive before the gather; with one set the gather
+//! came right after the requests. One thread, 300,000 rays, two sets of sixteen against one:
+//! the dragon's diffuse and random rays 0.82-0.88 and 0.87-0.91 of the time, the others within
+//! noise (0.95-1.03); three and four sets of sixteen were no faster than two.
 //!
 //! With AVX-512, new rays are set up sixteen at a time in the lanes too
 //! (`Avx512Lanes::set_up_lanes`): the reciprocals, the distance pad, the clip to the root box
@@ -51,8 +51,6 @@ use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
-/// Sets of walks taking rounds in turn, so `SETS * N` walks in flight.
-const SETS: usize = 2;
 /// Stack entries per lane: one push per level, plus the bottom entry.
 const STACK_DEPTH: usize = super::MAX_LEVELS as usize + 2;
 
@@ -181,22 +179,25 @@ impl KdTree {
         /// the lanes of AVX-512 registers; with `ANY_HIT` each ray stops at its first hit, as
         /// [`KdTree::first_hit`] does, otherwise the answer is [`KdTree::intersect`]'s.
         pub(super) fn trace_lanes_avx512<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
-            self.trace_lanes::<ANY_HIT, 16, Avx512Lanes>(rays, which, out)
+            self.trace_lanes::<ANY_HIT, 16, 2, Avx512Lanes>(rays, which, out)
         }
     }
 
     super::isa::avx2_copy! {
-        /// [`KdTree::trace_lanes_avx512`] with two sets of eight walks in the lanes of AVX2
-        /// registers.
+        /// [`KdTree::trace_lanes_avx512`] with four sets of eight walks in the lanes of AVX2
+        /// registers, so that as many walks are in flight (one thread, 100,000 rays, four
+        /// sets against two, alternating pass by pass: the dragon's scattered rays 0.92-0.97
+        /// of the time, the other meshes' 0.96-1.03).
         pub(super) fn trace_lanes_avx2<const ANY_HIT: bool>(&self, rays: &[Ray], which: &[usize], out: &mut [Option<Hit>]) {
-            self.trace_lanes::<ANY_HIT, 8, Avx2Lanes>(rays, which, out)
+            self.trace_lanes::<ANY_HIT, 8, 4, Avx2Lanes>(rays, which, out)
         }
     }
 
-    /// The lane walks with kernel `K`, inlined into that kernel's copy (above) so that the
+    /// The lane walks with kernel `K`, `SETS` sets of `N` lanes taking rounds in turn (so
+    /// `SETS * N` walks in flight), inlined into that kernel's copy (above) so that the
     /// intrinsics compile to single instructions.
     #[inline(always)]
-    fn trace_lanes<const ANY_HIT: bool, const N: usize, K: LaneKernel<N>>(
+    fn trace_lanes<const ANY_HIT: bool, const N: usize, const SETS: usize, K: LaneKernel<N>>(
         &self,
         rays: &[Ray],
         which: &[usize],
