@@ -61,7 +61,7 @@ impl Isa {
 /// Defines a function's AVX-512 copy: the function as written, compiled with the features that
 /// [`avx512_supported`] checks (x86-64 only; the two lists must stay the same, and an attribute
 /// cannot take the list from a constant). Calling it is unsafe: the caller must have seen
-/// [`use_avx512`] say true.
+/// [`query_isa`] name [`Isa::Avx512`] (or the processor must have those features).
 macro_rules! avx512_copy {
     ($(#[$attr:meta])* $vis:vis fn $($rest:tt)*) => {
         $(#[$attr])*
@@ -73,8 +73,8 @@ macro_rules! avx512_copy {
 pub(super) use avx512_copy;
 
 /// Defines a function's AVX2 copy, as [`avx512_copy`] does, with the features that
-/// [`avx2_supported`] checks. Calling it is unsafe: the caller must have seen [`use_avx2`] say
-/// true.
+/// [`avx2_supported`] checks. Calling it is unsafe: the caller must have seen [`query_isa`]
+/// name [`Isa::Avx2`] (or the processor must have those features).
 macro_rules! avx2_copy {
     ($(#[$attr:meta])* $vis:vis fn $($rest:tt)*) => {
         $(#[$attr])*
@@ -100,20 +100,16 @@ pub(super) fn avx2_supported() -> bool {
     false
 }
 
-/// True when this processor has every feature of the AVX-512 copies.
+/// True when this processor has every feature of the AVX-512 copies: the AVX2 copies' and
+/// AVX-512 F, VL, BW and DQ.
 pub(super) fn avx512_supported() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::is_x86_feature_detected!("avx512f")
+        avx2_supported()
+            && std::is_x86_feature_detected!("avx512f")
             && std::is_x86_feature_detected!("avx512vl")
             && std::is_x86_feature_detected!("avx512bw")
             && std::is_x86_feature_detected!("avx512dq")
-            && std::is_x86_feature_detected!("avx2")
-            && std::is_x86_feature_detected!("fma")
-            && std::is_x86_feature_detected!("bmi1")
-            && std::is_x86_feature_detected!("bmi2")
-            && std::is_x86_feature_detected!("lzcnt")
-            && std::is_x86_feature_detected!("popcnt")
     }
     #[cfg(not(target_arch = "x86_64"))]
     false
@@ -190,20 +186,6 @@ pub fn requested_isa() -> Result<Option<Isa>, String> {
         return Err(format!("KDRAY_ISA={}, but this processor lacks some of {features}", isa.name()));
     }
     Ok(Some(isa))
-}
-
-/// True when the queries should run their AVX-512 copies.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-pub(super) fn use_avx512() -> bool {
-    query_isa() == Isa::Avx512
-}
-
-/// True when the queries should run their AVX2 copies.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-pub(super) fn use_avx2() -> bool {
-    query_isa() == Isa::Avx2
 }
 
 #[cfg(test)]
@@ -304,6 +286,51 @@ mod tests {
         })
     }
 
+    /// One wider copy (`$stream`, `$single`, `$packet`) against brute force and the baseline
+    /// copy's answers, where `$supported` says the processor can run it: the batch, single
+    /// rays, four-ray packets, and groups of sixteen alike rays (one sixteen-ray packet with
+    /// AVX-512, two eight-ray ones with AVX2).
+    #[cfg(target_arch = "x86_64")]
+    macro_rules! check_copy {
+        ($name:literal, $supported:ident, $stream:ident, $single:ident, $packet:ident,
+         $tree:ident, $oracle:ident, $rays:ident, $expected:ident, $first:ident, $packets:ident, $groups:ident) => {
+            if $supported() {
+                // SAFETY: the processor has the copy's features.
+                unsafe {
+                    let mut hits = vec![None; $rays.len()];
+                    $tree.$stream::<false>(&$rays, &mut hits, None);
+                    prop_assert_eq!(&hits, &$expected, "{} batch", $name);
+                    $tree.$stream::<true>(&$rays, &mut hits, None);
+                    prop_assert_eq!(&hits, &$first, "{} batch any-hit", $name);
+                    for (i, ray) in $rays.iter().enumerate() {
+                        prop_assert_eq!($tree.$single::<false>(ray), $expected[i], "{} single ray {:?}", $name, ray);
+                        prop_assert_eq!($tree.$single::<true>(ray), $first[i], "{} any-hit {:?}", $name, ray);
+                    }
+                    for group in &$packets {
+                        prop_assert_eq!(
+                            $tree.$packet::<false>(group),
+                            $tree.packet_inline::<false>(group, Isa::Baseline)
+                        );
+                        prop_assert_eq!(
+                            $tree.$packet::<true>(group),
+                            $tree.packet_inline::<true>(group, Isa::Baseline)
+                        );
+                    }
+                    let grouped: Vec<Ray> = $groups.concat();
+                    let mut hits = vec![None; grouped.len()];
+                    $tree.$stream::<false>(&grouped, &mut hits, None);
+                    let mut first = vec![None; grouped.len()];
+                    $tree.$stream::<true>(&grouped, &mut first, None);
+                    for (i, ray) in grouped.iter().enumerate() {
+                        prop_assert_eq!(hits[i], $oracle.intersect(ray), "{} wide packet {:?}", $name, ray);
+                        let single = $tree.trace_inline::<true>(ray, Isa::Baseline);
+                        prop_assert_eq!(first[i], single, "{} wide any-hit {:?}", $name, ray);
+                    }
+                }
+            }
+        };
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
 
@@ -334,63 +361,13 @@ mod tests {
                     prop_assert_eq!(*hit, oracle.intersect(ray), "baseline packet {:?}", group);
                 }
             }
+            // Whatever `KDRAY_ISA` says: the processor decides whether a copy can run.
             #[cfg(target_arch = "x86_64")]
-            // Whatever `KDRAY_ISA` says: the processor decides whether the copy can run.
-            if avx2_supported() {
-                // SAFETY: the processor has the AVX2 copies' features.
-                unsafe {
-                    let mut lanes = vec![None; rays.len()];
-                    tree.stream_avx2::<false>(&rays, &mut lanes, None);
-                    prop_assert_eq!(&lanes, &expected, "AVX2 batch");
-                    tree.stream_avx2::<true>(&rays, &mut lanes, None);
-                    prop_assert_eq!(&lanes, &first, "AVX2 batch any-hit");
-                    for (i, ray) in rays.iter().enumerate() {
-                        prop_assert_eq!(tree.trace_single_avx2::<false>(ray), expected[i], "AVX2 single ray {:?}", ray);
-                        prop_assert_eq!(tree.trace_single_avx2::<true>(ray), first[i], "AVX2 any-hit {:?}", ray);
-                    }
-                    for group in &packets {
-                        prop_assert_eq!(tree.packet_avx2::<false>(group), tree.packet_inline::<false>(group, Isa::Baseline));
-                        prop_assert_eq!(tree.packet_avx2::<true>(group), tree.packet_inline::<true>(group, Isa::Baseline));
-                    }
-                    // Groups of sixteen alike rays are two eight-ray packets here.
-                    let grouped: Vec<Ray> = wide_groups.concat();
-                    let mut lanes = vec![None; grouped.len()];
-                    tree.stream_avx2::<false>(&grouped, &mut lanes, None);
-                    let mut first = vec![None; grouped.len()];
-                    tree.stream_avx2::<true>(&grouped, &mut first, None);
-                    for (i, ray) in grouped.iter().enumerate() {
-                        prop_assert_eq!(lanes[i], oracle.intersect(ray), "AVX2 packet {:?}", ray);
-                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, Isa::Baseline), "AVX2 packet any-hit {:?}", ray);
-                    }
-                }
-            }
-            #[cfg(target_arch = "x86_64")]
-            if avx512_supported() {
-                // SAFETY: the processor has the AVX-512 copies' features.
-                unsafe {
-                    let mut wide = vec![None; rays.len()];
-                    tree.stream_avx512::<false>(&rays, &mut wide, None);
-                    prop_assert_eq!(&wide, &expected, "AVX-512 batch");
-                    tree.stream_avx512::<true>(&rays, &mut wide, None);
-                    prop_assert_eq!(&wide, &first, "AVX-512 batch any-hit");
-                    for (i, ray) in rays.iter().enumerate() {
-                        prop_assert_eq!(tree.trace_single_avx512::<false>(ray), expected[i], "AVX-512 single ray {:?}", ray);
-                        prop_assert_eq!(tree.trace_single_avx512::<true>(ray), first[i], "AVX-512 any-hit {:?}", ray);
-                    }
-                    for group in &packets {
-                        prop_assert_eq!(tree.packet_avx512::<false>(group), tree.packet_inline::<false>(group, Isa::Baseline));
-                        prop_assert_eq!(tree.packet_avx512::<true>(group), tree.packet_inline::<true>(group, Isa::Baseline));
-                    }
-                    let grouped: Vec<Ray> = wide_groups.concat();
-                    let mut wide = vec![None; grouped.len()];
-                    tree.stream_avx512::<false>(&grouped, &mut wide, None);
-                    let mut first = vec![None; grouped.len()];
-                    tree.stream_avx512::<true>(&grouped, &mut first, None);
-                    for (i, ray) in grouped.iter().enumerate() {
-                        prop_assert_eq!(wide[i], oracle.intersect(ray), "AVX-512 wide packet {:?}", ray);
-                        prop_assert_eq!(first[i], tree.trace_inline::<true>(ray, Isa::Baseline), "AVX-512 wide any-hit {:?}", ray);
-                    }
-                }
+            {
+                check_copy!("AVX2", avx2_supported, stream_avx2, trace_single_avx2, packet_avx2,
+                    tree, oracle, rays, expected, first, packets, wide_groups);
+                check_copy!("AVX-512", avx512_supported, stream_avx512, trace_single_avx512, packet_avx512,
+                    tree, oracle, rays, expected, first, packets, wide_groups);
             }
         }
     }

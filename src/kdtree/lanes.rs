@@ -192,7 +192,7 @@ pub(super) use avx512::{F32x8, F32x16};
 
 /// Sixteen and eight lanes of AVX-512 (the eight in 256-bit registers, with AVX-512VL's mask
 /// registers). Only the AVX-512 copies of the query loops use these types, and those copies
-/// run only on processors with the features (`isa::use_avx512`); each method is inlined into
+/// run only on processors with the features (`isa::query_isa`); each method is inlined into
 /// them, where the intrinsics compile to single instructions.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
@@ -381,7 +381,7 @@ mod avx512 {
 #[cfg(target_arch = "x86_64")]
 pub(super) use avx2::F32x8Avx2;
 
-/// Eight lanes of AVX2, for the AVX2 copies (`isa::use_avx2`). AVX2 has no mask registers: a
+/// Eight lanes of AVX2, for the AVX2 copies (`isa::query_isa`). AVX2 has no mask registers: a
 /// mask is a vector whose lanes are all ones or all zeros, as comparisons give them.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {

@@ -242,18 +242,15 @@ impl KdTree {
     /// One packet traversal when the rays are coherent, four single-ray ones otherwise, in the
     /// copy for the instruction set of [`query_isa`](super::query_isa).
     fn packet<const ANY_HIT: bool>(&self, rays: &[Ray; PACKET_SIZE]) -> [Option<Hit>; PACKET_SIZE] {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if isa::use_avx512() {
-                // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
-                return unsafe { self.packet_avx512::<ANY_HIT>(rays) };
-            }
-            if isa::use_avx2() {
-                // SAFETY: `use_avx2` is true only on a processor with every feature it needs.
-                return unsafe { self.packet_avx2::<ANY_HIT>(rays) };
-            }
+        match isa::query_isa() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `query_isa` names a set only where the processor has all its features.
+            Isa::Avx512 => unsafe { self.packet_avx512::<ANY_HIT>(rays) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx2 => unsafe { self.packet_avx2::<ANY_HIT>(rays) },
+            _ => self.packet_inline::<ANY_HIT>(rays, Isa::Baseline),
         }
-        self.packet_inline::<ANY_HIT>(rays, Isa::Baseline)
     }
 
     isa::avx512_copy! {
@@ -332,18 +329,15 @@ impl KdTree {
     /// interleaved, or the way `chooser` picks; in the copy for the instruction set of
     /// [`query_isa`](super::query_isa).
     fn stream<const ANY_HIT: bool>(&self, rays: &[Ray], out: &mut [Option<Hit>], chooser: Option<&ScatteredChooser>) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if isa::use_avx512() {
-                // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
-                return unsafe { self.stream_avx512::<ANY_HIT>(rays, out, chooser) };
-            }
-            if isa::use_avx2() {
-                // SAFETY: `use_avx2` is true only on a processor with every feature it needs.
-                return unsafe { self.stream_avx2::<ANY_HIT>(rays, out, chooser) };
-            }
+        match isa::query_isa() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `query_isa` names a set only where the processor has all its features.
+            Isa::Avx512 => unsafe { self.stream_avx512::<ANY_HIT>(rays, out, chooser) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx2 => unsafe { self.stream_avx2::<ANY_HIT>(rays, out, chooser) },
+            _ => self.stream_inline::<ANY_HIT>(rays, out, chooser, Isa::Baseline),
         }
-        self.stream_inline::<ANY_HIT>(rays, out, chooser, Isa::Baseline)
     }
 
     isa::avx512_copy! {

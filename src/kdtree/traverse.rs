@@ -173,18 +173,15 @@ impl KdTree {
     /// the instruction set of [`query_isa`](super::query_isa).
     #[inline(always)]
     fn trace_single<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if isa::use_avx512() {
-                // SAFETY: `use_avx512` is true only on a processor with every feature it needs.
-                return unsafe { self.trace_single_avx512::<ANY_HIT>(ray) };
-            }
-            if isa::use_avx2() {
-                // SAFETY: `use_avx2` is true only on a processor with every feature it needs.
-                return unsafe { self.trace_single_avx2::<ANY_HIT>(ray) };
-            }
+        match isa::query_isa() {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `query_isa` names a set only where the processor has all its features.
+            Isa::Avx512 => unsafe { self.trace_single_avx512::<ANY_HIT>(ray) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx2 => unsafe { self.trace_single_avx2::<ANY_HIT>(ray) },
+            _ => self.trace_inline::<ANY_HIT>(ray, Isa::Baseline),
         }
-        self.trace_inline::<ANY_HIT>(ray, Isa::Baseline)
     }
 
     isa::avx512_copy! {
