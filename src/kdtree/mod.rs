@@ -21,6 +21,7 @@ mod lanes;
 mod leaf;
 mod node;
 mod packet;
+mod start;
 mod stats;
 mod stream;
 mod traverse;

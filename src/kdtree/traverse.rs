@@ -2,7 +2,8 @@
 //! (3rd ed., 4.4.3), stopping as soon as the closest hit is nearer than the next node. The loop
 //! body is [`Walk::step`] (one node per step, the child choice in `Walk::next_child`). The
 //! interleaved tracer of `stream.rs` advances several rays in turn with [`Walk::step_flat`],
-//! the same walk without branches at internal nodes.
+//! the same walk without branches at internal nodes. Both start where the descent of
+//! `start.rs` ends, which takes their first one-sided steps more cheaply.
 //!
 //! Robustness: split-plane distances and triangle distances carry rounding errors, so the
 //! interval of each child is widened by a conservative bound on those errors. A node is then
@@ -11,6 +12,7 @@
 //! looking at the origin's side of the plane.
 
 use super::leaf::{Leaf, LeafWidth, test_leaf};
+use super::start::SegmentBounds;
 use super::{Isa, KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
 use std::mem::MaybeUninit;
@@ -67,8 +69,8 @@ pub(super) const TRIANGLE_ERROR: f32 = 32.0 * f32::EPSILON;
 pub(super) struct TraversalRay {
     // Arrays rather than vectors: the loop reads them at a node's axis, and an array element is
     // one address computation where a vector's component by index is a choice of three.
-    origin: [f32; 3],
-    direction: [f32; 3],
+    pub(super) origin: [f32; 3],
+    pub(super) direction: [f32; 3],
     pub(super) inv_dir: [f32; 3],
     /// Absolute error bound (in `t`) of distances computed for this ray.
     pub(super) pad: f32,
@@ -101,7 +103,7 @@ impl TraversalRay {
 
     /// Error bound for a split distance `t`.
     #[inline(always)]
-    fn pad_at(&self, t: f32) -> f32 {
+    pub(super) fn pad_at(&self, t: f32) -> f32 {
         self.pad + SPLIT_ERROR * t.abs()
     }
 
@@ -209,11 +211,23 @@ impl KdTree {
     #[inline(always)]
     fn traverse<const ANY_HIT: bool, R: Recorder>(&self, ray: &Ray, rec: &mut R, width: LeafWidth) -> Option<Hit> {
         let mut walk = Walk::idle();
-        if !walk.restart(self, ray) {
+        if !walk.restart(self, ray, rec) {
             return None;
         }
         while walk.step::<ANY_HIT, R>(self, rec, width) {}
         walk.best
+    }
+
+    /// The walk of [`KdTree::traverse`] from the root, without the descent of `start.rs`,
+    /// recording every node it visits: what the descent's walks must match.
+    #[cfg(test)]
+    pub(super) fn traverse_from_root<const ANY_HIT: bool>(&self, ray: &Ray) -> (Option<Hit>, QueryStats) {
+        let (mut walk, mut stats) = (Walk::idle(), QueryStats::default());
+        if !walk.restart_with(self, ray, &mut stats, false) {
+            return (None, stats);
+        }
+        while walk.step::<ANY_HIT, _>(self, &mut stats, LeafWidth::Four) {}
+        (walk.best, stats)
     }
 }
 
@@ -270,20 +284,35 @@ impl Walk {
         }
     }
 
-    /// Starts the walk of `ray` from the root, in place (the stack's old entries are never read
-    /// again, so they stay); false when the ray is invalid or misses the root box.
+    /// Starts the walk of `ray` in place (the stack's old entries are never read again, so
+    /// they stay), at the node the descent of `start.rs` finds, which records in `rec` the
+    /// nodes it passes; false when the ray is invalid, misses the root box or has its segment
+    /// in an empty leaf of the stored tail (a walk from the root would end with no hit).
     #[inline(always)]
-    pub(super) fn restart(&mut self, tree: &KdTree, ray: &Ray) -> bool {
+    pub(super) fn restart<R: Recorder>(&mut self, tree: &KdTree, ray: &Ray, rec: &mut R) -> bool {
+        self.restart_with(tree, ray, rec, true)
+    }
+
+    /// [`Walk::restart`], from the root unless `descend`.
+    #[inline(always)]
+    fn restart_with<R: Recorder>(&mut self, tree: &KdTree, ray: &Ray, rec: &mut R, descend: bool) -> bool {
         let Some((tr, t0, t1)) = TraversalRay::entering(tree, ray) else {
             return false;
         };
+        let bounds = if descend { SegmentBounds::new(&tr, t0, t1, tree.scene_scale) } else { SegmentBounds::NONE };
         let d = ray.direction;
         self.tr = tr;
         self.prepared = PreparedRay::new(ray);
         self.dir_negative = [d.x < 0.0, d.y < 0.0, d.z < 0.0];
         (self.tmin, self.best_t, self.best) = (ray.tmin, ray.tmax, None);
-        (self.node, self.t0, self.t1) = (0, t0, t1);
+        (self.t0, self.t1) = (t0, t1);
         (self.stack_len, self.leaf_stage) = (0, 0);
+        // Last, so that the misprediction at the descent's end throws away none of the
+        // set-up above.
+        let Some(start) = tree.start_node(&bounds, rec) else {
+            return false;
+        };
+        self.node = start;
         true
     }
 
@@ -383,7 +412,7 @@ impl Walk {
     /// [`DONE`], so that popping never needs to ask whether the stack is empty.
     #[inline(always)]
     pub(super) fn restart_flat(&mut self, tree: &KdTree, ray: &Ray) -> bool {
-        if !self.restart(tree, ray) {
+        if !self.restart(tree, ray, &mut Silent) {
             return false;
         }
         self.push(DONE, f32::NEG_INFINITY, f32::NEG_INFINITY);
