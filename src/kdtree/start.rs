@@ -25,7 +25,7 @@
 //! runs: the conference room's diffuse rays 0.88 and 0.90 of the time, its random rays
 //! 0.95-1.01; camera rays 1.00-1.09 (the bounds cost about 4 ns a ray and the descent stops
 //! at the root); the other kinds and meshes 0.95-1.06. The lane walks of `wide_walk.rs` start
-//! at the root: with the descent they were slower (`docs/traversal.md`).
+//! at the root: with the descent they were no faster (`docs/traversal.md`).
 
 use super::KdTree;
 use super::traverse::{Recorder, SPLIT_ERROR, TraversalRay};
