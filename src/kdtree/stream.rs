@@ -86,7 +86,7 @@ impl KdTree {
     ) -> Option<usize> {
         for i in pending {
             if walk.restart_flat(self, &rays[i]) {
-                prefetch(&self.nodes[0]);
+                prefetch(&self.nodes[walk.node as usize]);
                 return Some(i);
             }
             out[i] = None;
