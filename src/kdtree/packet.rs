@@ -727,11 +727,11 @@ fn intersect_lanes<const N: usize, L: Lanes<N>>(
     hits
 }
 
-/// The single-ray test's [`undecided_in_f32`] in every lane at once, with the same answer in
-/// each: `rel` are the nine vertex coordinates relative to the origin (in any order: a maximum
-/// is exact whatever the order), `sheared` the six sheared ones. `x.abs().max(m)` skips a NaN
-/// `x` as `f32::max` does, since the SIMD maximum returns its second operand on NaN and `m`
-/// never is NaN.
+/// The single-ray test's `undecided_in_f32` (`geometry/triangle.rs`) in every lane at once,
+/// with the same answer in each: `rel` are the nine vertex coordinates relative to the origin
+/// (in any order: a maximum is exact whatever the order), `sheared` the six sheared ones.
+/// `x.abs().max(m)` skips a NaN `x` as `f32::max` does, since the SIMD maximum returns its
+/// second operand on NaN and `m` never is NaN.
 #[inline(always)]
 fn undecided_lanes<const N: usize, L: Lanes<N>>(det: L, rel: &[L; 9], sheared: &[L; 6]) -> L::Mask {
     // Loops rather than folds (see `relative`).

@@ -36,10 +36,10 @@ use glam::{BVec3A, Vec3A};
 /// right side. Between them the descent stops.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct SegmentBounds {
-    pub(super) below: [f32; 4],
-    pub(super) above: [f32; 4],
+    below: [f32; 4],
+    above: [f32; 4],
     /// Whether every finite bound passed the check; the descent may use them only then.
-    pub(super) certified: bool,
+    certified: bool,
 }
 
 impl SegmentBounds {

@@ -19,15 +19,15 @@
 //! noise (0.95-1.03); three and four sets of sixteen were no faster than two.
 //!
 //! With AVX-512, new rays are set up sixteen at a time in the lanes too
-//! (`Avx512Lanes::set_up_lanes`): the reciprocals, the distance pad, the clip to the root box
+//! ([`set_up_in_lanes`]): the reciprocals, the distance pad, the clip to the root box
 //! and the triangle test's permutation and shear, which one ray at a time cost 15-23 ns, about
 //! a fifth of a short walk. One thread, 300,000 rays, against the set-up one ray at a time:
 //! Sponza's diffuse and random rays 0.61 and 0.91 of the time, the conference room's 0.92 and
 //! 0.92, the bunny's 0.97 and 0.91, the dragon's 1.02 and 0.96.
 //!
-//! The vector part of a round (the step at internal nodes, the node requests, the set-up) is
-//! written once per instruction set, behind [`LaneKernel`]; the rest (leaves, new rays, the
-//! rounds) is shared. The AVX2 kernel has no scatter and no mask registers: it pushes with
+//! The vector part of a round (the step at internal nodes and the node requests) is written
+//! once per instruction set, behind [`LaneKernel`]; the rest (leaves, new rays and their
+//! set-up, which runs in the kernel's [`Lanes`] type, the rounds) is shared. The AVX2 kernel has no scatter and no mask registers: it pushes with
 //! scalar stores and keeps its masks in vector lanes, turning them into bits where the
 //! shared part needs them.
 //!
@@ -45,7 +45,7 @@
 //! and dropped.
 
 use super::KdTree;
-use super::lanes::set_bits;
+use super::lanes::{F32x8Avx2, F32x16, LaneMask, Lanes, set_bits};
 use super::leaf::{Leaf, LeafWidth, test_leaf};
 use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_all, unsplit_sides};
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
@@ -145,6 +145,9 @@ trait LaneKernel<const N: usize> {
     /// How a lane at a leaf tests its triangles.
     const LEAF_WIDTH: LeafWidth;
 
+    /// The lane type new rays are set up in ([`set_up_in_lanes`]).
+    type Floats: Lanes<N>;
+
     /// One step of every active lane at an internal node, as `Walk::step_flat` takes it;
     /// returns the active lanes at a leaf, which the round leaves alone.
     ///
@@ -158,13 +161,6 @@ trait LaneKernel<const N: usize> {
     /// # Safety
     /// As for [`LaneKernel::inner_round`].
     unsafe fn request_nodes(tree: &KdTree, w: &Walks<N>) -> u16;
-
-    /// Computes the set-up of the rays of `a`'s group in the lanes, or marks them `by_ray`
-    /// (set up one at a time by the single-ray functions).
-    ///
-    /// # Safety
-    /// As for [`LaneKernel::inner_round`].
-    unsafe fn set_up_lanes(tree: &KdTree, a: &mut Arrivals<'_, N>, rays: &[Ray]);
 }
 
 /// The sixteen-lane kernel, in AVX-512 registers.
@@ -327,14 +323,15 @@ impl KdTree {
         if a.group.is_empty() {
             return false;
         }
-        // SAFETY: this function is only compiled into the kernel's copy (`trace_lanes`).
-        unsafe { K::set_up_lanes(self, a, rays) };
+        // Inlined into the kernel's copy (`trace_lanes`), as this function is.
+        set_up_in_lanes::<N, K::Floats>(self, a, rays);
         true
     }
 }
 
 impl LaneKernel<16> for Avx512Lanes {
     const LEAF_WIDTH: LeafWidth = LeafWidth::Sixteen;
+    type Floats = F32x16;
 
     /// One step of every active lane at an internal node, as `Walk::step_flat` takes it;
     /// returns the active lanes at a leaf, which the round leaves alone.
@@ -468,126 +465,11 @@ impl LaneKernel<16> for Avx512Lanes {
             done
         }
     }
-
-    /// What `TraversalRay::entering` and `PreparedRay::new` compute, for the rays of `a` in the
-    /// lanes at once, with the same operations on the same numbers: for scattered rays that
-    /// set-up was about a fifth of a short walk (15-23 ns per ray on its own, one at a time).
-    /// Lanes whose ray takes those functions' rarer branches (an invalid ray, a direction with
-    /// a zero component, a reciprocal that overflowed, an empty tree) are marked `by_ray` and
-    /// set up by the functions themselves.
-    ///
-    /// # Safety
-    /// The processor must have AVX-512 F (the caller is compiled with it).
-    #[inline(always)]
-    unsafe fn set_up_lanes(tree: &KdTree, a: &mut Arrivals<'_, 16>, rays: &[Ray]) {
-        unsafe {
-            let rows = a.rows(rays);
-            // Macros rather than closures, as in `inner_round`.
-            macro_rules! row {
-                ($k:expr) => {
-                    _mm512_load_ps(rows[$k].0.as_ptr())
-                };
-            }
-            let (o, d) = ([row!(0), row!(1), row!(2)], [row!(3), row!(4), row!(5)]);
-            let (tmin, tmax) = (row!(6), row!(7));
-            let infinity = _mm512_set1_ps(f32::INFINITY);
-            let one = _mm512_set1_ps(1.0);
-            macro_rules! finite {
-                ($v:expr) => {
-                    _mm512_cmp_ps_mask::<_CMP_LT_OQ>(_mm512_abs_ps($v), infinity)
-                };
-            }
-            // The ray is valid and every direction component non-zero (so no `direction == 0`
-            // branch of the clip is taken).
-            let mut plain = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(tmin, tmax);
-            for axis in 0..3 {
-                plain &= finite!(o[axis]) & finite!(d[axis]);
-                plain &= _mm512_cmp_ps_mask::<_CMP_NEQ_OQ>(d[axis], _mm512_setzero_ps());
-            }
-            let inv_dir = [_mm512_div_ps(one, d[0]), _mm512_div_ps(one, d[1]), _mm512_div_ps(one, d[2])];
-            for v in inv_dir {
-                plain &= finite!(v);
-            }
-            if tree.root_box.is_empty() {
-                plain = 0;
-            }
-            // TraversalRay::new: the origin's and the direction's largest magnitudes.
-            macro_rules! magnitude {
-                ($v:expr) => {
-                    _mm512_max_ps(_mm512_max_ps(_mm512_abs_ps($v[0]), _mm512_abs_ps($v[1])), _mm512_abs_ps($v[2]))
-                };
-            }
-            let scale = _mm512_add_ps(magnitude!(o), _mm512_set1_ps(tree.scene_scale));
-            let pad = _mm512_div_ps(_mm512_mul_ps(_mm512_set1_ps(TRIANGLE_ERROR), scale), magnitude!(d));
-            macro_rules! pad_at {
-                ($t:expr) => {
-                    _mm512_add_ps(pad, _mm512_mul_ps(_mm512_set1_ps(SPLIT_ERROR), _mm512_abs_ps($t)))
-                };
-            }
-            // TraversalRay::clip against the root box. Nothing here is NaN but a padded bound
-            // that overflowed (infinity minus infinity), which `f32::max`/`min` skip; MAXPS and
-            // MINPS return their second operand then, so the running bound goes second.
-            let (mut t0, mut t1) = (tmin, tmax);
-            for axis in 0..3 {
-                let low = _mm512_set1_ps(tree.root_box.min[axis]);
-                let high = _mm512_set1_ps(tree.root_box.max[axis]);
-                let near = _mm512_mul_ps(_mm512_sub_ps(low, o[axis]), inv_dir[axis]);
-                let far = _mm512_mul_ps(_mm512_sub_ps(high, o[axis]), inv_dir[axis]);
-                let (near, far) = (_mm512_min_ps(near, far), _mm512_max_ps(near, far));
-                t0 = _mm512_max_ps(_mm512_sub_ps(near, pad_at!(near)), t0);
-                t1 = _mm512_min_ps(_mm512_add_ps(far, pad_at!(far)), t1);
-            }
-            let enters = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(t0, t1)
-                & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(t0, infinity)
-                & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(t1, _mm512_set1_ps(f32::NEG_INFINITY));
-            // PreparedRay::new: the dominant axis kz (x on ties with y and z, then y on ties
-            // with z), kx and ky after it, swapped where the direction points down kz.
-            let m = [_mm512_abs_ps(d[0]), _mm512_abs_ps(d[1]), _mm512_abs_ps(d[2])];
-            let x_major = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(m[0], m[1]) & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(m[0], m[2]);
-            let y_major = !x_major & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(m[1], m[2]);
-            // The axis `x`, `y` or `z` by the lane's dominant axis.
-            macro_rules! by_major {
-                ($x:expr, $y:expr, $z:expr) => {
-                    _mm512_mask_blend_epi32(
-                        x_major,
-                        _mm512_mask_blend_epi32(y_major, _mm512_set1_epi32($z), _mm512_set1_epi32($y)),
-                        _mm512_set1_epi32($x),
-                    )
-                };
-            }
-            // The direction's component on each lane's axis `k`.
-            macro_rules! on_axis {
-                ($k:expr) => {{
-                    let is_x = _mm512_cmpeq_epi32_mask($k, _mm512_setzero_si512());
-                    let is_y = _mm512_cmpeq_epi32_mask($k, _mm512_set1_epi32(1));
-                    _mm512_mask_blend_ps(is_x, _mm512_mask_blend_ps(is_y, d[2], d[1]), d[0])
-                }};
-            }
-            let kz = by_major!(0, 1, 2);
-            let (kx, ky) = (by_major!(1, 2, 0), by_major!(2, 0, 1));
-            let d_kz = on_axis!(kz);
-            let down = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d_kz, _mm512_setzero_ps());
-            let (kx, ky) = (_mm512_mask_blend_epi32(down, kx, ky), _mm512_mask_blend_epi32(down, ky, kx));
-            let shear =
-                [_mm512_div_ps(on_axis!(kx), d_kz), _mm512_div_ps(on_axis!(ky), d_kz), _mm512_div_ps(one, d_kz)];
-            for axis in 0..3 {
-                _mm512_store_ps(a.inv_dir[axis].0.as_mut_ptr(), inv_dir[axis]);
-                _mm512_store_ps(a.shear[axis].0.as_mut_ptr(), shear[axis]);
-            }
-            for (row, k) in a.axes.iter_mut().zip([kx, ky, kz]) {
-                _mm512_store_si512(row.0.as_mut_ptr().cast(), k);
-            }
-            _mm512_store_ps(a.pad.0.as_mut_ptr(), pad);
-            _mm512_store_ps(a.t0.0.as_mut_ptr(), t0);
-            _mm512_store_ps(a.t1.0.as_mut_ptr(), t1);
-            a.by_ray = !plain;
-            a.enters = enters;
-        }
-    }
 }
 
 impl LaneKernel<8> for Avx2Lanes {
     const LEAF_WIDTH: LeafWidth = LeafWidth::EightAvx2;
+    type Floats = F32x8Avx2;
 
     /// [`Avx512Lanes::inner_round`] in eight lanes, with the same operations on the same
     /// numbers. The masks live in vector lanes (all ones or all zeros) and become bits where
@@ -733,126 +615,107 @@ impl LaneKernel<8> for Avx2Lanes {
             _mm256_movemask_ps(_mm256_castsi256_ps(done)) as u16
         }
     }
+}
 
-    /// [`Avx512Lanes::set_up_lanes`] in eight lanes, with the same operations on the same
-    /// numbers.
-    #[inline(always)]
-    unsafe fn set_up_lanes(tree: &KdTree, a: &mut Arrivals<'_, 8>, rays: &[Ray]) {
-        unsafe {
-            let rows = a.rows(rays);
-            // Macros rather than closures, as in `inner_round`.
-            macro_rules! row {
-                ($k:expr) => {
-                    _mm256_load_ps(rows[$k].0.as_ptr())
-                };
-            }
-            let (o, d) = ([row!(0), row!(1), row!(2)], [row!(3), row!(4), row!(5)]);
-            let (tmin, tmax) = (row!(6), row!(7));
-            let infinity = _mm256_set1_ps(f32::INFINITY);
-            let one = _mm256_set1_ps(1.0);
-            let sign_off = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
-            macro_rules! abs {
-                ($v:expr) => {
-                    _mm256_and_ps($v, sign_off)
-                };
-            }
-            macro_rules! finite {
-                ($v:expr) => {
-                    _mm256_cmp_ps::<_CMP_LT_OQ>(abs!($v), infinity)
-                };
-            }
-            // The ray is valid and every direction component non-zero (so no `direction == 0`
-            // branch of the clip is taken).
-            let mut plain = _mm256_cmp_ps::<_CMP_LE_OQ>(tmin, tmax);
-            for axis in 0..3 {
-                plain = _mm256_and_ps(plain, _mm256_and_ps(finite!(o[axis]), finite!(d[axis])));
-                plain = _mm256_and_ps(plain, _mm256_cmp_ps::<_CMP_NEQ_OQ>(d[axis], _mm256_setzero_ps()));
-            }
-            let inv_dir = [_mm256_div_ps(one, d[0]), _mm256_div_ps(one, d[1]), _mm256_div_ps(one, d[2])];
-            for v in inv_dir {
-                plain = _mm256_and_ps(plain, finite!(v));
-            }
-            // TraversalRay::new: the origin's and the direction's largest magnitudes.
-            macro_rules! magnitude {
-                ($v:expr) => {
-                    _mm256_max_ps(_mm256_max_ps(abs!($v[0]), abs!($v[1])), abs!($v[2]))
-                };
-            }
-            let scale = _mm256_add_ps(magnitude!(o), _mm256_set1_ps(tree.scene_scale));
-            let pad = _mm256_div_ps(_mm256_mul_ps(_mm256_set1_ps(TRIANGLE_ERROR), scale), magnitude!(d));
-            macro_rules! pad_at {
-                ($t:expr) => {
-                    _mm256_add_ps(pad, _mm256_mul_ps(_mm256_set1_ps(SPLIT_ERROR), abs!($t)))
-                };
-            }
-            // TraversalRay::clip against the root box, the running bound second (see the
-            // other kernel).
-            let (mut t0, mut t1) = (tmin, tmax);
-            for axis in 0..3 {
-                let low = _mm256_set1_ps(tree.root_box.min[axis]);
-                let high = _mm256_set1_ps(tree.root_box.max[axis]);
-                let near = _mm256_mul_ps(_mm256_sub_ps(low, o[axis]), inv_dir[axis]);
-                let far = _mm256_mul_ps(_mm256_sub_ps(high, o[axis]), inv_dir[axis]);
-                let (near, far) = (_mm256_min_ps(near, far), _mm256_max_ps(near, far));
-                t0 = _mm256_max_ps(_mm256_sub_ps(near, pad_at!(near)), t0);
-                t1 = _mm256_min_ps(_mm256_add_ps(far, pad_at!(far)), t1);
-            }
-            let enters = _mm256_and_ps(
-                _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(t0, t1), _mm256_cmp_ps::<_CMP_LT_OQ>(t0, infinity)),
-                _mm256_cmp_ps::<_CMP_GT_OQ>(t1, _mm256_set1_ps(f32::NEG_INFINITY)),
-            );
-            // PreparedRay::new: the dominant axis kz (x on ties with y and z, then y on ties
-            // with z), kx and ky after it, swapped where the direction points down kz.
-            let m = [abs!(d[0]), abs!(d[1]), abs!(d[2])];
-            let x_major = _mm256_castps_si256(_mm256_and_ps(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(m[0], m[1]),
-                _mm256_cmp_ps::<_CMP_GE_OQ>(m[0], m[2]),
-            ));
-            let y_major = _mm256_andnot_si256(x_major, _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GE_OQ>(m[1], m[2])));
-            // The axis `x`, `y` or `z` by the lane's dominant axis.
-            macro_rules! by_major {
-                ($x:expr, $y:expr, $z:expr) => {
-                    _mm256_blendv_epi8(
-                        _mm256_blendv_epi8(_mm256_set1_epi32($z), _mm256_set1_epi32($y), y_major),
-                        _mm256_set1_epi32($x),
-                        x_major,
-                    )
-                };
-            }
-            // The direction's component on each lane's axis `k`.
-            macro_rules! on_axis {
-                ($k:expr) => {{
-                    let is_x = _mm256_castsi256_ps(_mm256_cmpeq_epi32($k, _mm256_setzero_si256()));
-                    let is_y = _mm256_castsi256_ps(_mm256_cmpeq_epi32($k, _mm256_set1_epi32(1)));
-                    _mm256_blendv_ps(_mm256_blendv_ps(d[2], d[1], is_y), d[0], is_x)
-                }};
-            }
-            let kz = by_major!(0, 1, 2);
-            let (kx, ky) = (by_major!(1, 2, 0), by_major!(2, 0, 1));
-            let d_kz = on_axis!(kz);
-            let down = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LT_OQ>(d_kz, _mm256_setzero_ps()));
-            let (kx, ky) = (_mm256_blendv_epi8(kx, ky, down), _mm256_blendv_epi8(ky, kx, down));
-            let shear =
-                [_mm256_div_ps(on_axis!(kx), d_kz), _mm256_div_ps(on_axis!(ky), d_kz), _mm256_div_ps(one, d_kz)];
-            for axis in 0..3 {
-                _mm256_store_ps(a.inv_dir[axis].0.as_mut_ptr(), inv_dir[axis]);
-                _mm256_store_ps(a.shear[axis].0.as_mut_ptr(), shear[axis]);
-            }
-            for (row, k) in a.axes.iter_mut().zip([kx, ky, kz]) {
-                _mm256_store_si256(row.0.as_mut_ptr().cast(), k);
-            }
-            _mm256_store_ps(a.pad.0.as_mut_ptr(), pad);
-            _mm256_store_ps(a.t0.0.as_mut_ptr(), t0);
-            _mm256_store_ps(a.t1.0.as_mut_ptr(), t1);
-            let plain = if tree.root_box.is_empty() { 0 } else { _mm256_movemask_ps(plain) as u16 };
-            a.by_ray = !plain;
-            a.enters = _mm256_movemask_ps(enters) as u16;
-        }
+/// What `TraversalRay::entering` and `PreparedRay::new` compute, for the rays of `a` in the
+/// lanes of `L` at once, with the same operations on the same numbers: for scattered rays that
+/// set-up was about a fifth of a short walk (15-23 ns per ray on its own, one at a time).
+/// Lanes whose ray takes those functions' rarer branches (an invalid ray, a direction with a
+/// zero component, a reciprocal that overflowed, an empty tree) are marked `by_ray` and set up
+/// by the functions themselves. Inlined into each kernel's copy, so that `L`'s operations are
+/// single instructions; macros rather than closures for the same reason (a closure is a
+/// function of its own, compiled without the copy's features).
+#[inline(always)]
+fn set_up_in_lanes<const N: usize, L: Lanes<N>>(tree: &KdTree, a: &mut Arrivals<'_, N>, rays: &[Ray]) {
+    let rows = a.rows(rays);
+    macro_rules! row {
+        ($k:expr) => {
+            L::from_array(rows[$k].0)
+        };
     }
+    let (o, d) = ([row!(0), row!(1), row!(2)], [row!(3), row!(4), row!(5)]);
+    let (tmin, tmax) = (row!(6), row!(7));
+    let (zero, one, infinity) = (L::splat(0.0), L::splat(1.0), L::splat(f32::INFINITY));
+    macro_rules! finite {
+        ($v:expr) => {
+            $v.abs().cmplt(infinity)
+        };
+    }
+    // The ray is valid and every direction component non-zero (so no `direction == 0` branch
+    // of the clip is taken).
+    let mut plain = tmin.cmple(tmax);
+    for axis in 0..3 {
+        plain &= finite!(o[axis]) & finite!(d[axis]) & d[axis].cmpne(zero);
+    }
+    let inv_dir = [one / d[0], one / d[1], one / d[2]];
+    for v in inv_dir {
+        plain &= finite!(v);
+    }
+    // TraversalRay::new: the origin's and the direction's largest magnitudes.
+    macro_rules! magnitude {
+        ($v:expr) => {
+            $v[0].abs().max($v[1].abs()).max($v[2].abs())
+        };
+    }
+    let scale = magnitude!(o) + L::splat(tree.scene_scale);
+    let pad = L::splat(TRIANGLE_ERROR) * scale / magnitude!(d);
+    macro_rules! pad_at {
+        ($t:expr) => {
+            pad + L::splat(SPLIT_ERROR) * $t.abs()
+        };
+    }
+    // TraversalRay::clip against the root box. Nothing here is NaN but a padded bound that
+    // overflowed (infinity minus infinity), which `f32::max`/`min` skip; MAXPS and MINPS
+    // return their second operand then, so the running bound goes second.
+    let (mut t0, mut t1) = (tmin, tmax);
+    for axis in 0..3 {
+        let near = (L::splat(tree.root_box.min[axis]) - o[axis]) * inv_dir[axis];
+        let far = (L::splat(tree.root_box.max[axis]) - o[axis]) * inv_dir[axis];
+        let (near, far) = (near.min(far), near.max(far));
+        t0 = (near - pad_at!(near)).max(t0);
+        t1 = (far + pad_at!(far)).min(t1);
+    }
+    let enters = t0.cmple(t1) & t0.cmplt(infinity) & t1.cmpgt(L::splat(f32::NEG_INFINITY));
+    // PreparedRay::new: the dominant axis kz (x on ties with y and z, then y on ties with z),
+    // kx and ky after it, swapped where the direction points down kz. Axis numbers are held
+    // as floats (0, 1, 2), exact, so that the lane type's selects serve.
+    let m = [d[0].abs(), d[1].abs(), d[2].abs()];
+    let x_major = m[0].cmpge(m[1]) & m[0].cmpge(m[2]);
+    let y_major = !x_major & m[1].cmpge(m[2]);
+    macro_rules! by_major {
+        ($x:expr, $y:expr, $z:expr) => {
+            L::select(x_major, L::splat($x), L::select(y_major, L::splat($y), L::splat($z)))
+        };
+    }
+    // The direction's component on each lane's axis `k`.
+    macro_rules! on_axis {
+        ($k:expr) => {
+            L::select($k.cmpeq(zero), d[0], L::select($k.cmpeq(one), d[1], d[2]))
+        };
+    }
+    let kz = by_major!(0.0, 1.0, 2.0);
+    let (kx, ky) = (by_major!(1.0, 2.0, 0.0), by_major!(2.0, 0.0, 1.0));
+    let d_kz = on_axis!(kz);
+    let down = d_kz.cmplt(zero);
+    let (kx, ky) = (L::select(down, ky, kx), L::select(down, kx, ky));
+    let shear = [on_axis!(kx) / d_kz, on_axis!(ky) / d_kz, one / d_kz];
+    for axis in 0..3 {
+        a.inv_dir[axis].0 = inv_dir[axis].to_array();
+        a.shear[axis].0 = shear[axis].to_array();
+    }
+    for (row, k) in a.axes.iter_mut().zip([kx, ky, kz]) {
+        row.0 = k.to_array();
+    }
+    a.pad.0 = pad.to_array();
+    a.t0.0 = t0.to_array();
+    a.t1.0 = t1.to_array();
+    let plain = if tree.root_box.is_empty() { 0 } else { plain.bits() as u16 };
+    a.by_ray = !plain;
+    a.enters = enters.bits() as u16;
 }
 
 /// The rays not yet given to a lane, and the set-up of the next (up to) `N` of them, computed
-/// in the lanes by [`LaneKernel::set_up_lanes`].
+/// in the lanes by [`set_up_in_lanes`].
 struct Arrivals<'a, const N: usize> {
     /// The rays after the current group.
     rest: &'a [usize],
@@ -868,7 +731,7 @@ struct Arrivals<'a, const N: usize> {
     t0: PerLane<f32, N>,
     t1: PerLane<f32, N>,
     /// kx, ky, kz of the triangle test's axis permutation, and its shear.
-    axes: [PerLane<u32, N>; 3],
+    axes: [PerLane<f32, N>; 3],
     shear: [PerLane<f32, N>; 3],
 }
 
@@ -885,7 +748,7 @@ impl<'a, const N: usize> Arrivals<'a, N> {
             pad: zero,
             t0: zero,
             t1: zero,
-            axes: [PerLane([0; N]); 3],
+            axes: [zero; 3],
             shear: [zero; 3],
         }
     }
