@@ -24,10 +24,12 @@
 //! single rays, with and without the descent in one process, alternating pass by pass, two
 //! runs: the conference room's diffuse rays 0.88 and 0.90 of the time, its random rays
 //! 0.95-1.01; camera rays 1.00-1.09 (the bounds cost about 4 ns a ray and the descent stops
-//! at the root); the other kinds and meshes 0.95-1.06. The lane walks of `wide_walk.rs` start
-//! at the root: with the descent they were no faster (`docs/traversal.md`).
+//! at the root); the other kinds and meshes 0.95-1.06. The AVX-512 lane walks of
+//! `wide_walk.rs` descend in their lanes, with [`segment_bounds_in_lanes`], in the runs where
+//! the descent skips enough levels to pay.
 
 use super::KdTree;
+use super::lanes::{LaneMask, Lanes};
 use super::traverse::{Recorder, SPLIT_ERROR, TraversalRay};
 use glam::{BVec3A, Vec3A};
 
@@ -99,6 +101,54 @@ impl SegmentBounds {
     }
 }
 
+/// [`SegmentBounds::new`] for `N` rays at once, in the lanes of `L`, with the same operations
+/// on the same numbers, for the lane walks' set-up (`wide_walk.rs`): per axis the bounds
+/// below and above, and the lanes whose bounds all passed the check. `o`, `d` and `inv` are
+/// the rays' origins, directions and reciprocals by axis, `pad`, `t0` and `t1` their
+/// [`TraversalRay`] pads and intervals in the root box. Only for lanes whose direction has no
+/// zero component (the set-up leaves the others to the single-ray functions), so the
+/// `d == 0` case of the scalar bounds is not needed; the other lanes' results mean nothing.
+#[inline(always)]
+// Only the x86-64 lane walks use it (its test runs everywhere).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+pub(super) fn segment_bounds_in_lanes<const N: usize, L: Lanes<N>>(
+    o: &[L; 3],
+    d: &[L; 3],
+    inv: &[L; 3],
+    (pad, t0, t1): (L, L, L),
+    scene_scale: f32,
+) -> ([L; 3], [L; 3], L::Mask) {
+    let reach = t0.abs().max(t1.abs());
+    let margin = L::splat(6.0) * pad + L::splat(4.0 * SPLIT_ERROR) * reach;
+    let (infinity, limit) = (L::splat(f32::INFINITY), L::splat(f32::MAX / 4.0));
+    // Macros rather than closures: a closure is a function of its own, compiled without the
+    // caller's target features.
+    macro_rules! pad_at {
+        ($t:expr) => {
+            pad + L::splat(SPLIT_ERROR) * $t.abs()
+        };
+    }
+    let (mut below, mut above) = ([L::splat(f32::NEG_INFINITY); 3], [infinity; 3]);
+    let mut certified = L::Mask::ALL;
+    let far_side_room = t0.cmpgt(L::splat(2.01) * pad);
+    for a in 0..3 {
+        let (start, end) = (o[a] + d[a] * t0, o[a] + d[a] * t1);
+        let slack = d[a].abs() * margin + (o[a].abs() + d[a].abs() * reach) * L::splat(4.0 * f32::EPSILON);
+        let (low, high) = (start.min(end) - slack, start.max(end) + slack);
+        let usable = ((L::splat(scene_scale) + o[a].abs()) * inv[a].abs()).cmplt(limit);
+        above[a] = L::select(usable, high, infinity);
+        below[a] = L::select(usable, low, L::splat(f32::NEG_INFINITY));
+        let negative = d[a].cmplt(L::splat(0.0));
+        let (t_high, t_low) = ((high - o[a]) * inv[a], (low - o[a]) * inv[a]);
+        let near_t = L::select(negative, t_low, t_high);
+        let far_t = L::select(negative, t_high, t_low);
+        let near_only = near_t.cmpge(L::splat(4.0) * pad) & (near_t - pad_at!(near_t)).cmpgt(t1);
+        let far_only = (far_t + pad_at!(far_t)).cmplt(t0) & (far_t.cmple(L::splat(-4.0) * pad) | far_side_room);
+        certified &= !usable | (near_only & far_only);
+    }
+    (below, above, certified)
+}
+
 impl KdTree {
     /// The node where the walk bounded by `bounds` starts: the first node from the root at
     /// which the descent cannot tell the side (or a leaf), recording the nodes it passes as
@@ -131,11 +181,12 @@ impl KdTree {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::geometry::{Ray, Triangle, Vec3};
     use crate::kdtree::{BuildConfig, QueryStats, Strategy};
     use crate::mesh::Mesh;
+    use glam::Vec4;
 
     /// Rays of every kind the bounds must be right for: scattered ones, ones that start on
     /// split planes or just beside them and run along or across them, ones that start at a
@@ -197,8 +248,8 @@ mod tests {
         rays
     }
 
-    #[test]
-    fn walks_from_the_descent_visit_and_find_what_walks_from_the_root_do() {
+    /// Trees of three build strategies over one random mesh, each with [`rays`] for it.
+    pub(in crate::kdtree) fn scenes() -> Vec<(String, KdTree, Vec<Ray>)> {
         let mut seed = 11u64;
         let mut next = move || {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
@@ -216,11 +267,22 @@ mod tests {
             BuildConfig { strategy: Strategy::Endpoints, ..BuildConfig::default() },
             BuildConfig { strategy: Strategy::Uniform { samples: 7 }, cost_traversal: 0.5, ..BuildConfig::default() },
         ];
-        for config in configs {
-            let tree = KdTree::build(&mesh, &config);
+        configs
+            .into_iter()
+            .map(|config| {
+                let tree = KdTree::build(&mesh, &config);
+                let rays = rays(&tree, &triangles, &mut next);
+                (config.strategy.to_string(), tree, rays)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn walks_from_the_descent_visit_and_find_what_walks_from_the_root_do() {
+        for (strategy, tree, rays) in scenes() {
             let (mut skipped, mut descended) = (0, 0);
-            for (i, ray) in rays(&tree, &triangles, &mut next).iter().enumerate() {
-                let label = format!("{}, ray {i}: {ray:?}", config.strategy);
+            for (i, ray) in rays.iter().enumerate() {
+                let label = format!("{strategy}, ray {i}: {ray:?}");
                 assert_eq!(tree.intersect_with_stats(ray), tree.traverse_from_root::<false>(ray), "{label}");
                 let (occluded, stats) = tree.occluded_with_stats(ray);
                 let (first, from_root) = tree.traverse_from_root::<true>(ray);
@@ -233,11 +295,41 @@ mod tests {
                 }
             }
             // The comparison means something only if the descent goes somewhere.
-            assert!(
-                descended > 200 && skipped > 500,
-                "{}: {descended} rays descended, {skipped} nodes",
-                config.strategy
-            );
+            assert!(descended > 200 && skipped > 500, "{strategy}: {descended} rays descended, {skipped} nodes");
         }
+    }
+
+    #[test]
+    fn the_bounds_in_lanes_are_the_scalar_bounds() {
+        let mut compared = 0;
+        for (strategy, tree, rays) in scenes() {
+            // Rays whose direction has no zero component, in groups of four lanes.
+            let set_up: Vec<(TraversalRay, f32, f32)> = rays
+                .iter()
+                .filter(|ray| ray.direction.to_array().iter().all(|&d| d != 0.0))
+                .filter_map(|ray| TraversalRay::entering(&tree, ray))
+                .collect();
+            for group in set_up.chunks_exact(4) {
+                let row = |f: &dyn Fn(&(TraversalRay, f32, f32)) -> f32| {
+                    Vec4::from_array(std::array::from_fn(|l| f(&group[l])))
+                };
+                let axes = |f: &dyn Fn(&TraversalRay) -> [f32; 3]| std::array::from_fn(|a| row(&|g| f(&g.0)[a]));
+                let (o, d, inv) = (axes(&|tr| tr.origin), axes(&|tr| tr.direction), axes(&|tr| tr.inv_dir));
+                let (pad, t0, t1) = (row(&|g| g.0.pad), row(&|g| g.1), row(&|g| g.2));
+                let (below, above, certified) =
+                    segment_bounds_in_lanes::<4, Vec4>(&o, &d, &inv, (pad, t0, t1), tree.scene_scale);
+                for (lane, (tr, t0, t1)) in group.iter().enumerate() {
+                    let scalar = SegmentBounds::new(tr, *t0, *t1, tree.scene_scale);
+                    let label = format!("{strategy}: origin {:?}, direction {:?}", tr.origin, tr.direction);
+                    for a in 0..3 {
+                        assert_eq!(below[a].to_array()[lane].to_bits(), scalar.below[a].to_bits(), "{label}");
+                        assert_eq!(above[a].to_array()[lane].to_bits(), scalar.above[a].to_bits(), "{label}");
+                    }
+                    assert_eq!(certified.bits() >> lane & 1 == 1, scalar.certified, "{label}");
+                    compared += 1;
+                }
+            }
+        }
+        assert!(compared > 1000, "{compared} rays compared");
     }
 }

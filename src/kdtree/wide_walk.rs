@@ -25,6 +25,14 @@
 //! Sponza's diffuse and random rays 0.61 and 0.91 of the time, the conference room's 0.92 and
 //! 0.92, the bunny's 0.97 and 0.91, the dragon's 1.02 and 0.96.
 //!
+//! In the AVX-512 kernel a run's walks start below the root where that pays: the first
+//! [`PROBED_RAYS`] rays of a run start where the descent of `start.rs` ends (its bounds
+//! computed in the set-up's lanes, the descent taken in the lanes too, two gathers a level),
+//! and the run goes on descending only if they skipped at least [`DESCENT_MIN_LEVELS`]
+//! levels per ray. A lane-step of a round costs only about ten cycles, so a descent pays for
+//! its set-up only where it skips many: the conference room's diffuse rays, which start just
+//! outside its walls, skip about 7.6 levels, other scattered rays 1.8 to 4.3.
+//!
 //! The vector part of a round (the step at internal nodes and the node requests) is written
 //! once per instruction set, behind [`LaneKernel`]; the rest (leaves, new rays and their
 //! set-up, which runs in the kernel's [`Lanes`] type, the rounds) is shared. The AVX2 kernel has no scatter and no mask registers: it pushes with
@@ -47,9 +55,20 @@
 use super::KdTree;
 use super::lanes::{F32x8Avx2, F32x16, LaneMask, Lanes, set_bits};
 use super::leaf::{Leaf, LeafWidth, test_leaf};
+use super::start::segment_bounds_in_lanes;
 use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_all, unsplit_sides};
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
+
+/// Rays of a run whose walks start where the descent of `start.rs` ends, after which the
+/// run keeps descending only if they skipped at least [`DESCENT_MIN_LEVELS`] levels per ray
+/// on average (see [`Arrivals::note_descent`]).
+const PROBED_RAYS: usize = 64;
+/// The levels per ray a descent must skip to pay for itself in the lane walks. One thread,
+/// 100,000 rays, every run descending against none: the conference room's diffuse rays (7.6
+/// levels) 0.92-0.93 of the time, the bunny's (4.2) 0.98-1.01, random rays (1.8-3.7 levels)
+/// 1.03-1.17.
+const DESCENT_MIN_LEVELS: u32 = 6;
 
 /// Stack entries per lane: one push per level, plus the bottom entry.
 const STACK_DEPTH: usize = super::MAX_LEVELS as usize + 2;
@@ -161,6 +180,21 @@ trait LaneKernel<const N: usize> {
     /// # Safety
     /// As for [`LaneKernel::inner_round`].
     unsafe fn request_nodes(tree: &KdTree, w: &Walks<N>) -> u16;
+
+    /// Whether walks start where [`LaneKernel::descend`] takes them (in the runs where that
+    /// pays, [`Arrivals::note_descent`]) rather than at the root.
+    const DESCENDS: bool = false;
+
+    /// `KdTree::start_node` in the lanes for the group of `a`'s lanes in `descending`: the
+    /// node where each walk starts, into `a.start`; a lane whose segment lies in an empty leaf
+    /// of the stored tail leaves `a.enters` (its walk would end with no hit). Returns the
+    /// levels descended, summed over the lanes.
+    ///
+    /// # Safety
+    /// As for [`LaneKernel::inner_round`].
+    unsafe fn descend(_tree: &KdTree, _a: &mut Arrivals<'_, N>) -> u32 {
+        unreachable!("only a kernel that descends is asked to")
+    }
 }
 
 /// The sixteen-lane kernel, in AVX-512 registers.
@@ -200,7 +234,7 @@ impl KdTree {
         out: &mut [Option<Hit>],
     ) {
         let mut sets: [Walks<N>; SETS] = std::array::from_fn(|_| Walks::new());
-        let mut pending = Arrivals::new(which);
+        let mut pending = Arrivals::new(which, K::DESCENDS);
         for w in &mut sets {
             for lane in 0..N {
                 if self.start_lane::<N, K>(w, lane, rays, &mut pending, out) {
@@ -284,13 +318,15 @@ impl KdTree {
             pending.next += 1;
             let (i, bit) = (pending.group[k], 1u16 << k);
             let ray = &rays[i];
+            // Rays set up one by one start at the root, those set up in the lanes where the
+            // descent left them (the root without one).
             let set_up = if pending.by_ray & bit != 0 {
                 TraversalRay::entering(self, ray)
-                    .map(|(tr, t0, t1)| (tr.inv_dir, tr.pad, t0, t1, PreparedRay::new(ray)))
+                    .map(|(tr, t0, t1)| (tr.inv_dir, tr.pad, t0, t1, PreparedRay::new(ray), 0))
             } else {
                 (pending.enters & bit != 0).then(|| pending.set_up(k, ray))
             };
-            let Some((inv_dir, pad, t0, t1, prepared)) = set_up else {
+            let Some((inv_dir, pad, t0, t1, prepared, start)) = set_up else {
                 out[i] = None;
                 continue;
             };
@@ -305,7 +341,7 @@ impl KdTree {
             w.tmin.0[lane] = ray.tmin;
             w.best_t.0[lane] = ray.tmax;
             (w.t0.0[lane], w.t1.0[lane]) = (t0, t1);
-            w.node.0[lane] = 0;
+            w.node.0[lane] = start;
             w.stack_len.0[lane] = 1;
             w.prepared[lane] = prepared;
             w.best[lane] = None;
@@ -314,8 +350,9 @@ impl KdTree {
         }
     }
 
-    /// Takes up to `N` more pending rays and computes their set-up in the lanes; false when
-    /// none is left.
+    /// Takes up to `N` more pending rays and computes their set-up in the lanes, with
+    /// while the run descends (see [`Arrivals::note_descent`]) also the nodes where their
+    /// walks start (`start.rs`); false when none is left.
     #[inline(always)]
     fn set_up_next<const N: usize, K: LaneKernel<N>>(&self, a: &mut Arrivals<'_, N>, rays: &[Ray]) -> bool {
         (a.group, a.rest) = a.rest.split_at(a.rest.len().min(N));
@@ -325,12 +362,22 @@ impl KdTree {
         }
         // Inlined into the kernel's copy (`trace_lanes`), as this function is.
         set_up_in_lanes::<N, K::Floats>(self, a, rays);
+        if a.descend {
+            // SAFETY: as for the kernel's other methods.
+            let levels = unsafe { K::descend(self, a) };
+            a.note_descent(levels);
+        }
         true
     }
 }
 
 impl LaneKernel<16> for Avx512Lanes {
     const LEAF_WIDTH: LeafWidth = LeafWidth::Sixteen;
+    /// One thread, 100,000 rays, against walks from the root, alternating pass by pass: the
+    /// conference room's diffuse rays 0.92-0.93 of the time, the other scattered kinds
+    /// 0.99-1.01 (their runs stop descending after the first rays). In the AVX2 kernel the
+    /// descent did not pay even there (1.00-1.01), so its walks start at the root.
+    const DESCENDS: bool = true;
     type Floats = F32x16;
 
     /// One step of every active lane at an internal node, as `Walk::step_flat` takes it;
@@ -463,6 +510,78 @@ impl LaneKernel<16> for Avx512Lanes {
                 _mm_prefetch::<_MM_HINT_T0>(a as *const i8);
             }
             done
+        }
+    }
+
+    /// Two gathers per level, until at most two lanes go on: those stragglers start where
+    /// they are (any node on a descent's path is a right start), rather than keeping the
+    /// other fourteen waiting. One thread, 100,000 rays, every run descending, against
+    /// descending to the end: 0.95-0.97 of the time on the scattered kinds of the bunny and
+    /// the conference room.
+    ///
+    /// # Safety
+    /// As for [`LaneKernel::inner_round`].
+    #[inline(always)]
+    unsafe fn descend(tree: &KdTree, a: &mut Arrivals<'_, 16>) -> u32 {
+        unsafe {
+            let one = _mm512_set1_epi32(1);
+            let tail = _mm512_set1_epi32(tree.empty_tail as i32);
+            let (infinity, negative_infinity) = (_mm512_set1_ps(f32::INFINITY), _mm512_set1_ps(f32::NEG_INFINITY));
+            let words = tree.nodes.as_ptr().cast::<i32>();
+            macro_rules! rows {
+                ($rows:expr) => {
+                    [
+                        _mm512_load_ps($rows[0].0.as_ptr()),
+                        _mm512_load_ps($rows[1].0.as_ptr()),
+                        _mm512_load_ps($rows[2].0.as_ptr()),
+                    ]
+                };
+            }
+            let (below, above) = (rows!(a.below), rows!(a.above));
+            let mut node = _mm512_setzero_si512();
+            let (mut going, mut in_tail, mut levels) = (a.descending, 0u16, 0);
+            while going.count_ones() > 2 {
+                let twice = _mm512_slli_epi32::<1>(node);
+                let split =
+                    _mm512_castsi512_ps(_mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), going, twice, words));
+                let flags = _mm512_mask_i32gather_epi32::<4>(
+                    _mm512_setzero_si512(),
+                    going,
+                    _mm512_add_epi32(twice, one),
+                    words,
+                );
+                let axis = _mm512_and_si512(flags, _mm512_set1_epi32(3));
+                // A leaf's axis field is 3, whose bounds (infinite) stop the lane.
+                let on_x = _mm512_cmpeq_epi32_mask(axis, _mm512_setzero_si512());
+                let on_y = _mm512_cmpeq_epi32_mask(axis, one);
+                let on_z = _mm512_cmpeq_epi32_mask(axis, _mm512_set1_epi32(2));
+                let high = _mm512_mask_blend_ps(
+                    on_x,
+                    _mm512_mask_blend_ps(on_y, _mm512_mask_blend_ps(on_z, infinity, above[2]), above[1]),
+                    above[0],
+                );
+                let low = _mm512_mask_blend_ps(
+                    on_x,
+                    _mm512_mask_blend_ps(on_y, _mm512_mask_blend_ps(on_z, negative_infinity, below[2]), below[1]),
+                    below[0],
+                );
+                let left = going & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(split, high);
+                let right = going & !left & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(split, low);
+                let next = _mm512_mask_blend_epi32(
+                    left,
+                    _mm512_mask_blend_epi32(right, node, _mm512_srli_epi32::<2>(flags)),
+                    _mm512_add_epi32(node, one),
+                );
+                let moved = left | right;
+                let into_tail = moved & _mm512_cmpge_epu32_mask(next, tail);
+                in_tail |= into_tail;
+                going = moved & !into_tail;
+                levels += going.count_ones();
+                node = _mm512_mask_blend_epi32(going, node, next);
+            }
+            _mm512_store_si512(a.start.0.as_mut_ptr().cast(), node);
+            a.enters &= !in_tail;
+            levels
         }
     }
 }
@@ -712,6 +831,14 @@ fn set_up_in_lanes<const N: usize, L: Lanes<N>>(tree: &KdTree, a: &mut Arrivals<
     let plain = if tree.root_box.is_empty() { 0 } else { plain.bits() as u16 };
     a.by_ray = !plain;
     a.enters = enters.bits() as u16;
+    if a.descend {
+        let (below, above, certified) = segment_bounds_in_lanes(&o, &d, &inv_dir, (pad, t0, t1), tree.scene_scale);
+        for axis in 0..3 {
+            a.below[axis].0 = below[axis].to_array();
+            a.above[axis].0 = above[axis].to_array();
+        }
+        a.descending = plain & a.enters & certified.bits() as u16;
+    }
 }
 
 /// The rays not yet given to a lane, and the set-up of the next (up to) `N` of them, computed
@@ -733,10 +860,23 @@ struct Arrivals<'a, const N: usize> {
     /// kx, ky, kz of the triangle test's axis permutation, and its shear.
     axes: [PerLane<f32, N>; 3],
     shear: [PerLane<f32, N>; 3],
+    /// With a descent: per axis the segments' bounds (`start.rs`), the lanes whose walks
+    /// may start below the root, and where they start (the root in the other lanes).
+    below: [PerLane<f32, N>; 3],
+    above: [PerLane<f32, N>; 3],
+    descending: u16,
+    start: PerLane<u32, N>,
+    /// Whether the groups descend, and over the groups that did so far, the rays that
+    /// descended and the levels they skipped.
+    descend: bool,
+    groups: u32,
+    rays_descended: u32,
+    levels: u32,
 }
 
 impl<'a, const N: usize> Arrivals<'a, N> {
-    fn new(which: &'a [usize]) -> Arrivals<'a, N> {
+    /// The arrivals of `which`, the first of them descending if `descend`.
+    fn new(which: &'a [usize], descend: bool) -> Arrivals<'a, N> {
         let zero = PerLane([0.0f32; N]);
         Arrivals {
             rest: which,
@@ -750,6 +890,31 @@ impl<'a, const N: usize> Arrivals<'a, N> {
             t1: zero,
             axes: [zero; 3],
             shear: [zero; 3],
+            below: [zero; 3],
+            above: [zero; 3],
+            descending: 0,
+            start: PerLane([0; N]),
+            descend,
+            groups: 0,
+            rays_descended: 0,
+            levels: 0,
+        }
+    }
+
+    /// Counts a group's descent, which skipped `levels` levels over its lanes, and after the
+    /// groups of the first [`PROBED_RAYS`] rays goes on descending only if they skipped at
+    /// least [`DESCENT_MIN_LEVELS`] levels per ray.
+    #[inline(always)]
+    fn note_descent(&mut self, levels: u32) {
+        self.groups += 1;
+        self.rays_descended += self.descending.count_ones();
+        self.levels += levels;
+        if self.groups as usize == PROBED_RAYS / N {
+            self.descend = self.levels >= DESCENT_MIN_LEVELS * self.rays_descended.max(1);
+            if !self.descend {
+                // The walks from here on start at the root.
+                self.start = PerLane([0; N]);
+            }
         }
     }
 
@@ -770,13 +935,13 @@ impl<'a, const N: usize> Arrivals<'a, N> {
 
     /// The set-up of ray `k` of the group (`ray`), as `TraversalRay::entering` and
     /// `PreparedRay::new` give it: the reciprocals of its direction, its distance pad, its
-    /// interval inside the root box and its prepared form.
+    /// interval inside the root box, its prepared form and the node its walk starts at.
     #[inline(always)]
-    fn set_up(&self, k: usize, ray: &Ray) -> ([f32; 3], f32, f32, f32, PreparedRay) {
+    fn set_up(&self, k: usize, ray: &Ray) -> ([f32; 3], f32, f32, f32, PreparedRay, u32) {
         let row = |rows: &[PerLane<f32, N>; 3]| [rows[0].0[k], rows[1].0[k], rows[2].0[k]];
         let axes = [0, 1, 2].map(|axis| self.axes[axis].0[k] as usize);
         let prepared = PreparedRay::from_parts(ray.origin, ray.direction, axes, row(&self.shear));
-        (row(&self.inv_dir), self.pad.0[k], self.t0.0[k], self.t1.0[k], prepared)
+        (row(&self.inv_dir), self.pad.0[k], self.t0.0[k], self.t1.0[k], prepared, self.start.0[k])
     }
 }
 
@@ -795,4 +960,92 @@ fn unsplit_choice<const N: usize>(w: &Walks<N>, unsplit: u16, axes: &[u32; N], s
         second |= if needs_second { bit } else { 0 };
     }
     (first, second)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kdtree::start::SegmentBounds;
+    use crate::kdtree::start::tests::scenes;
+    use crate::kdtree::stream::Scattered;
+    use crate::kdtree::{Isa, QueryStats};
+
+    /// For each ray of `rays`, in groups of `N` as the lane walks take them: where the lanes'
+    /// descent starts its walk (`Some(None)` for a segment in an empty leaf of the stored
+    /// tail), or `None` for a ray that the set-up leaves to the single-ray functions or that
+    /// misses the root box.
+    fn lane_starts<const N: usize, K: LaneKernel<N>>(tree: &KdTree, rays: &[Ray]) -> Vec<Option<Option<u32>>> {
+        let which: Vec<usize> = (0..rays.len()).collect();
+        let mut a = Arrivals::<N>::new(&which, true);
+        let mut starts = Vec::new();
+        loop {
+            (a.group, a.rest) = a.rest.split_at(a.rest.len().min(N));
+            if a.group.is_empty() {
+                return starts;
+            }
+            set_up_in_lanes::<N, K::Floats>(tree, &mut a, rays);
+            let entered = a.enters & !a.by_ray;
+            // SAFETY: the caller checked that the processor has the kernel's features.
+            unsafe { K::descend(tree, &mut a) };
+            for k in 0..a.group.len() {
+                let bit = 1u16 << k;
+                starts.push((entered & bit != 0).then(|| (a.enters & bit != 0).then(|| a.start.0[k])));
+            }
+        }
+    }
+
+    /// The lanes' descent ends on the scalar descent's path: where the scalar one ends, or
+    /// (for the few lanes still going when the others have stopped) on the way there.
+    fn check_lane_descent<const N: usize, K: LaneKernel<N>>() {
+        let (mut compared, mut deep, mut at_end) = (0, 0, 0);
+        for (strategy, tree, rays) in scenes() {
+            for (ray, lane) in rays.iter().zip(lane_starts::<N, K>(&tree, &rays)) {
+                let Some(lane) = lane else { continue };
+                let (tr, t0, t1) = TraversalRay::entering(&tree, ray).expect("the lanes found it entering");
+                let mut path = QueryStats::default();
+                let scalar = tree.start_node(&SegmentBounds::new(&tr, t0, t1, tree.scene_scale), &mut path);
+                let label = format!("{strategy}, {N} lanes: {ray:?}");
+                match lane {
+                    None => assert_eq!(scalar, None, "{label}"),
+                    Some(node) => {
+                        assert!(Some(node) == scalar || path.traversed_nodes.contains(&node), "{label}: {node}");
+                        at_end += (Some(node) == scalar) as usize;
+                        deep += (node != 0) as usize;
+                    }
+                }
+                compared += 1;
+            }
+        }
+        assert!(compared > 1500 && deep > 500, "{compared} rays compared, {deep} started below the root");
+        assert!(at_end * 5 > compared * 4, "{at_end} of {compared} where the scalar descent ends");
+    }
+
+    #[test]
+    fn the_descent_in_lanes_follows_the_scalar_descent() {
+        if Isa::Avx512.is_supported() {
+            check_lane_descent::<16, Avx512Lanes>();
+        }
+    }
+
+    #[test]
+    fn lane_walks_from_the_descent_give_the_single_ray_answers() {
+        for (strategy, tree, rays) in scenes() {
+            for isa in [Isa::Avx2, Isa::Avx512].into_iter().filter(|isa| isa.is_supported()) {
+                // Runs of `PROBED_RAYS` rays, which all descend, and one run of all.
+                let all: Vec<usize> = (0..rays.len()).collect();
+                let runs = all.chunks(PROBED_RAYS).chain([&all[..]]);
+                for which in runs {
+                    let mut closest = vec![None; rays.len()];
+                    tree.trace_scattered::<false>(Scattered::Interleaved, &rays, which, &mut closest, isa);
+                    let mut first = vec![None; rays.len()];
+                    tree.trace_scattered::<true>(Scattered::Interleaved, &rays, which, &mut first, isa);
+                    for &i in which {
+                        let label = format!("{strategy}, {isa:?}, ray {i}: {:?}", rays[i]);
+                        assert_eq!(closest[i], tree.intersect(&rays[i]), "{label}");
+                        assert_eq!(first[i], tree.first_hit(&rays[i]), "{label}");
+                    }
+                }
+            }
+        }
+    }
 }
