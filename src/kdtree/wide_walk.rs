@@ -60,9 +60,9 @@ use super::traverse::{DONE, SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, prefetch_
 use crate::geometry::{Hit, PreparedRay, Ray, Vec3};
 use std::arch::x86_64::*;
 
-/// Rays of a run whose walks start where the descent of `start.rs` ends, after which the
-/// run keeps descending only if they skipped at least [`DESCENT_MIN_LEVELS`] levels per ray
-/// on average (see [`Arrivals::note_descent`]).
+/// The first rays of a run in the AVX-512 lanes, whose walks start where the descent of
+/// `start.rs` ends; the run keeps descending only if they skipped at least
+/// [`DESCENT_MIN_LEVELS`] levels per ray on average (see [`Arrivals::note_descent`]).
 const PROBED_RAYS: usize = 64;
 /// The levels per ray a descent must skip to pay for itself in the lane walks. One thread,
 /// 100,000 rays, every run descending against none: the conference room's diffuse rays (7.6
@@ -350,9 +350,9 @@ impl KdTree {
         }
     }
 
-    /// Takes up to `N` more pending rays and computes their set-up in the lanes, with
-    /// while the run descends (see [`Arrivals::note_descent`]) also the nodes where their
-    /// walks start (`start.rs`); false when none is left.
+    /// Takes up to `N` more pending rays and computes their set-up in the lanes, and, while
+    /// the run descends (see [`Arrivals::note_descent`]), the nodes where their walks start
+    /// (`start.rs`); false when none is left.
     #[inline(always)]
     fn set_up_next<const N: usize, K: LaneKernel<N>>(&self, a: &mut Arrivals<'_, N>, rays: &[Ray]) -> bool {
         (a.group, a.rest) = a.rest.split_at(a.rest.len().min(N));
@@ -362,8 +362,8 @@ impl KdTree {
         }
         // Inlined into the kernel's copy (`trace_lanes`), as this function is.
         set_up_in_lanes::<N, K::Floats>(self, a, rays);
-        if a.descend {
-            // SAFETY: as for the kernel's other methods.
+        if K::DESCENDS && a.descend {
+            // SAFETY: this function is only compiled into the kernel's copy (`trace_lanes`).
             let levels = unsafe { K::descend(self, a) };
             a.note_descent(levels);
         }
