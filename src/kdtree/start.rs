@@ -31,7 +31,7 @@
 use super::KdTree;
 use super::lanes::{LaneMask, Lanes};
 use super::traverse::{Recorder, SPLIT_ERROR, TraversalRay};
-use glam::{BVec3A, Vec3A};
+use glam::{Vec3A, Vec4};
 
 /// Per axis, split positions that the walk of one ray passes on one side: a split above
 /// `above[a]` leaves the whole segment on its left (lower) side, one below `below[a]` on its
@@ -70,44 +70,69 @@ impl SegmentBounds {
     /// is given up when `(scene_scale + |o|) * |inv|` could overflow. A component `d == 0`
     /// makes the walk choose by the origin's side alone, so both bounds are the origin.
     pub(super) fn new(tr: &TraversalRay, t0: f32, t1: f32, scene_scale: f32) -> SegmentBounds {
-        let mut bounds = SegmentBounds { below: [f32::NEG_INFINITY; 4], above: [f32::INFINITY; 4], certified: true };
-        let pad = tr.pad;
-        let (o, d, inv) = (Vec3A::from(tr.origin), Vec3A::from(tr.direction), Vec3A::from(tr.inv_dir));
-        let reach = t0.abs().max(t1.abs());
-        // In units of `t`: room for the pad at either end, the monotone region and rounding.
-        let margin = 6.0 * pad + 4.0 * SPLIT_ERROR * reach;
-        let (start, end) = (o + d * t0, o + d * t1);
-        let slack = d.abs() * margin + (o.abs() + d.abs() * reach) * (4.0 * f32::EPSILON);
-        let (low, high) = (start.min(end) - slack, start.max(end) + slack);
-        let unsplit = d.cmpeq(Vec3A::ZERO);
-        let usable = !unsplit & ((scene_scale + o.abs()) * inv.abs()).cmplt(Vec3A::splat(f32::MAX / 4.0));
-        let above = Vec3A::select(unsplit, o, Vec3A::select(usable, high, Vec3A::INFINITY));
-        let below = Vec3A::select(unsplit, o, Vec3A::select(usable, low, Vec3A::NEG_INFINITY));
-        bounds.above[..3].copy_from_slice(&above.to_array());
-        bounds.below[..3].copy_from_slice(&below.to_array());
-        // The check, in the lanes and without branches on the direction's signs (which
-        // mispredict); the caller branches on its outcome alone, which is predicted, so the
-        // descent does not wait for it.
-        let negative = d.cmplt(Vec3A::ZERO);
-        let (t_high, t_low) = ((high - o) * inv, (low - o) * inv);
-        let near_t = Vec3A::select(negative, t_low, t_high);
-        let far_t = Vec3A::select(negative, t_high, t_low);
-        let pad_at = |t: Vec3A| pad + SPLIT_ERROR * t.abs();
-        let near_only = near_t.cmpge(Vec3A::splat(4.0 * pad)) & (near_t - pad_at(near_t)).cmpgt(Vec3A::splat(t1));
-        let far_only = (far_t + pad_at(far_t)).cmplt(Vec3A::splat(t0))
-            & (far_t.cmple(Vec3A::splat(-4.0 * pad)) | BVec3A::splat(t0 > 2.01 * pad));
-        bounds.certified = (!usable | (near_only & far_only)).all();
-        bounds
+        // One axis per lane; the fourth lane's direction is zero, which needs no check, and
+        // its bounds are replaced by those that stop every descent at a leaf (axis field 3).
+        let (below, above, certified) = bounds_per_lane::<4, Vec4>(
+            Vec3A::from(tr.origin).extend(0.0),
+            Vec3A::from(tr.direction).extend(0.0),
+            Vec3A::from(tr.inv_dir).extend(0.0),
+            (Vec4::splat(tr.pad), Vec4::splat(t0), Vec4::splat(t1)),
+            scene_scale,
+        );
+        SegmentBounds {
+            below: below.with_lane(3, f32::NEG_INFINITY).to_array(),
+            above: above.with_lane(3, f32::INFINITY).to_array(),
+            certified: certified.all(),
+        }
     }
 }
 
-/// [`SegmentBounds::new`] for `N` rays at once, in the lanes of `L`, with the same operations
-/// on the same numbers, for the lane walks' set-up (`wide_walk.rs`): per axis the bounds
-/// below and above, and the lanes whose bounds all passed the check. `o`, `d` and `inv` are
-/// the rays' origins, directions and reciprocals by axis, `pad`, `t0` and `t1` their
-/// [`TraversalRay`] pads and intervals in the root box. Only for lanes whose direction has no
-/// zero component (the set-up leaves the others to the single-ray functions), so the
-/// `d == 0` case of the scalar bounds is not needed; the other lanes' results mean nothing.
+/// The bounds of [`SegmentBounds::new`] for one axis of one ray in each lane: the bounds below
+/// and above, and whether they passed the check (always true where the bounds are infinite
+/// or the direction is zero). `o`, `d` and `inv` are the origin's, the direction's and the
+/// reciprocal's component on the lane's axis, `pad`, `t0` and `t1` the ray's [`TraversalRay`]
+/// pad and interval in the root box. Without branches on the direction's signs (which
+/// mispredict): the caller branches on the check's outcome alone, which is predicted, so the
+/// descent does not wait for it. Macros rather than closures: a closure is a function of its
+/// own, compiled without the caller's target features.
+#[inline(always)]
+fn bounds_per_lane<const N: usize, L: Lanes<N>>(
+    o: L,
+    d: L,
+    inv: L,
+    (pad, t0, t1): (L, L, L),
+    scene_scale: f32,
+) -> (L, L, L::Mask) {
+    let (zero, infinity) = (L::splat(0.0), L::splat(f32::INFINITY));
+    let reach = t0.abs().max(t1.abs());
+    // In units of `t`: room for the pad at either end, the monotone region and rounding.
+    let margin = L::splat(6.0) * pad + L::splat(4.0 * SPLIT_ERROR) * reach;
+    let (start, end) = (o + d * t0, o + d * t1);
+    let slack = d.abs() * margin + (o.abs() + d.abs() * reach) * L::splat(4.0 * f32::EPSILON);
+    let (low, high) = (start.min(end) - slack, start.max(end) + slack);
+    let unsplit = d.cmpeq(zero);
+    let usable = !unsplit & ((L::splat(scene_scale) + o.abs()) * inv.abs()).cmplt(L::splat(f32::MAX / 4.0));
+    let above = L::select(unsplit, o, L::select(usable, high, infinity));
+    let below = L::select(unsplit, o, L::select(usable, low, L::splat(f32::NEG_INFINITY)));
+    macro_rules! pad_at {
+        ($t:expr) => {
+            pad + L::splat(SPLIT_ERROR) * $t.abs()
+        };
+    }
+    let negative = d.cmplt(zero);
+    let (t_high, t_low) = ((high - o) * inv, (low - o) * inv);
+    let near_t = L::select(negative, t_low, t_high);
+    let far_t = L::select(negative, t_high, t_low);
+    let near_only = near_t.cmpge(L::splat(4.0) * pad) & (near_t - pad_at!(near_t)).cmpgt(t1);
+    let far_only =
+        (far_t + pad_at!(far_t)).cmplt(t0) & (far_t.cmple(L::splat(-4.0) * pad) | t0.cmpgt(L::splat(2.01) * pad));
+    (below, above, !usable | (near_only & far_only))
+}
+
+/// [`SegmentBounds::new`] for `N` rays at once, one ray per lane of `L`, for the lane walks'
+/// set-up (`wide_walk.rs`): per axis the bounds below and above, and the lanes whose bounds
+/// all passed the check. `o`, `d` and `inv` are the rays' origins, directions and reciprocals
+/// by axis, `pad`, `t0` and `t1` their [`TraversalRay`] pads and intervals in the root box.
 #[inline(always)]
 // Only the x86-64 lane walks use it (its test runs everywhere).
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
@@ -115,38 +140,17 @@ pub(super) fn segment_bounds_in_lanes<const N: usize, L: Lanes<N>>(
     o: &[L; 3],
     d: &[L; 3],
     inv: &[L; 3],
-    (pad, t0, t1): (L, L, L),
+    ray: (L, L, L),
     scene_scale: f32,
 ) -> ([L; 3], [L; 3], L::Mask) {
-    let reach = t0.abs().max(t1.abs());
-    let margin = L::splat(6.0) * pad + L::splat(4.0 * SPLIT_ERROR) * reach;
-    let (infinity, limit) = (L::splat(f32::INFINITY), L::splat(f32::MAX / 4.0));
-    // Macros rather than closures: a closure is a function of its own, compiled without the
-    // caller's target features.
-    macro_rules! pad_at {
-        ($t:expr) => {
-            pad + L::splat(SPLIT_ERROR) * $t.abs()
-        };
-    }
-    let (mut below, mut above) = ([L::splat(f32::NEG_INFINITY); 3], [infinity; 3]);
+    let mut bounds = ([L::splat(0.0); 3], [L::splat(0.0); 3]);
     let mut certified = L::Mask::ALL;
-    let far_side_room = t0.cmpgt(L::splat(2.01) * pad);
     for a in 0..3 {
-        let (start, end) = (o[a] + d[a] * t0, o[a] + d[a] * t1);
-        let slack = d[a].abs() * margin + (o[a].abs() + d[a].abs() * reach) * L::splat(4.0 * f32::EPSILON);
-        let (low, high) = (start.min(end) - slack, start.max(end) + slack);
-        let usable = ((L::splat(scene_scale) + o[a].abs()) * inv[a].abs()).cmplt(limit);
-        above[a] = L::select(usable, high, infinity);
-        below[a] = L::select(usable, low, L::splat(f32::NEG_INFINITY));
-        let negative = d[a].cmplt(L::splat(0.0));
-        let (t_high, t_low) = ((high - o[a]) * inv[a], (low - o[a]) * inv[a]);
-        let near_t = L::select(negative, t_low, t_high);
-        let far_t = L::select(negative, t_high, t_low);
-        let near_only = near_t.cmpge(L::splat(4.0) * pad) & (near_t - pad_at!(near_t)).cmpgt(t1);
-        let far_only = (far_t + pad_at!(far_t)).cmplt(t0) & (far_t.cmple(L::splat(-4.0) * pad) | far_side_room);
-        certified &= !usable | (near_only & far_only);
+        let (below, above, passed) = bounds_per_lane(o[a], d[a], inv[a], ray, scene_scale);
+        (bounds.0[a], bounds.1[a]) = (below, above);
+        certified &= passed;
     }
-    (below, above, certified)
+    (bounds.0, bounds.1, certified)
 }
 
 impl KdTree {
@@ -186,7 +190,6 @@ pub(super) mod tests {
     use crate::geometry::{Ray, Triangle, Vec3};
     use crate::kdtree::{BuildConfig, QueryStats, Strategy};
     use crate::mesh::Mesh;
-    use glam::Vec4;
 
     /// Rays of every kind the bounds must be right for: scattered ones, ones that start on
     /// split planes or just beside them and run along or across them, ones that start at a

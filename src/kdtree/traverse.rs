@@ -103,7 +103,7 @@ impl TraversalRay {
 
     /// Error bound for a split distance `t`.
     #[inline(always)]
-    pub(super) fn pad_at(&self, t: f32) -> f32 {
+    fn pad_at(&self, t: f32) -> f32 {
         self.pad + SPLIT_ERROR * t.abs()
     }
 

@@ -31,7 +31,7 @@
 //! and the run goes on descending only if they skipped at least [`DESCENT_MIN_LEVELS`]
 //! levels per ray. A lane-step of a round costs only about ten cycles, so a descent pays for
 //! its set-up only where it skips many: the conference room's diffuse rays, which start just
-//! outside its walls, skip about 7.6 levels, other scattered rays 1.8 to 4.3.
+//! outside its walls, skip about 7.6 levels, other scattered rays 0.1 to 4.2.
 //!
 //! The vector part of a round (the step at internal nodes and the node requests) is written
 //! once per instruction set, behind [`LaneKernel`]; the rest (leaves, new rays and their
@@ -66,7 +66,7 @@ use std::arch::x86_64::*;
 const PROBED_RAYS: usize = 64;
 /// The levels per ray a descent must skip to pay for itself in the lane walks. One thread,
 /// 100,000 rays, every run descending against none: the conference room's diffuse rays (7.6
-/// levels) 0.92-0.93 of the time, the bunny's (4.2) 0.98-1.01, random rays (1.8-3.7 levels)
+/// levels) 0.92-0.93 of the time, the bunny's (4.2) 0.98-1.01, random rays (1.8-2.7 levels)
 /// 1.03-1.17.
 const DESCENT_MIN_LEVELS: u32 = 6;
 
