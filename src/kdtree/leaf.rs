@@ -259,7 +259,7 @@ fn test_leaf_in<const ANY_HIT: bool, const N: usize, L: Lanes<N>>(
         for lane in lanes.set_lanes() {
             let k = j + lane;
             let hit = if block.left.bits() & (1 << lane) != 0 {
-                ray.intersect_lanes(&leaf.lanes(k), tmin, *best_t)
+                test_alone(ray, &leaf, k, tmin, *best_t)
             } else {
                 let inv = 1.0 / det[lane];
                 Some(TriangleHit { t: t[lane], u: v[lane] * inv, v: w[lane] * inv })
@@ -279,6 +279,20 @@ fn test_leaf_in<const ANY_HIT: bool, const N: usize, L: Lanes<N>>(
         }
     }
     false
+}
+
+/// The one-triangle test of triangle `k` of `leaf`, for the rare lanes that need it. Out of
+/// line and compiled for the baseline instruction set whichever copy calls it: in the AVX-512
+/// copy, LLVM turned the gathering of the triangle's nine coordinates into a 512-bit gather,
+/// and the constant it needs was loaded into a 512-bit register at every ray's start. On this
+/// machine any 512-bit instruction, even a load, slows the core down for a while after it (a
+/// chain of dependent adds with one such load every 400,000 adds ran 1.3x-1.7x slower; with a
+/// 128- or 256-bit load or multiply instead, within 1.1x), so that load slowed the whole walk
+/// of every single ray. The single rays' copies now use no 512-bit register.
+#[cold]
+#[inline(never)]
+fn test_alone(ray: &PreparedRay, leaf: &Leaf<'_>, k: usize, tmin: f32, tmax: f32) -> Option<TriangleHit> {
+    ray.intersect_lanes(&leaf.lanes(k), tmin, tmax)
 }
 
 /// What [`test_block`] finds: the lanes that hit within the range (with their distances,
