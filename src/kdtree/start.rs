@@ -143,14 +143,14 @@ pub(super) fn segment_bounds_in_lanes<const N: usize, L: Lanes<N>>(
     ray: (L, L, L),
     scene_scale: f32,
 ) -> ([L; 3], [L; 3], L::Mask) {
-    let mut bounds = ([L::splat(0.0); 3], [L::splat(0.0); 3]);
+    let (mut below, mut above) = ([L::splat(0.0); 3], [L::splat(0.0); 3]);
     let mut certified = L::Mask::ALL;
     for a in 0..3 {
-        let (below, above, passed) = bounds_per_lane(o[a], d[a], inv[a], ray, scene_scale);
-        (bounds.0[a], bounds.1[a]) = (below, above);
+        let passed;
+        (below[a], above[a], passed) = bounds_per_lane(o[a], d[a], inv[a], ray, scene_scale);
         certified &= passed;
     }
-    (bounds.0, bounds.1, certified)
+    (below, above, certified)
 }
 
 impl KdTree {
