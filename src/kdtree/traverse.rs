@@ -210,10 +210,7 @@ impl KdTree {
     /// The traversal loop. With `ANY_HIT` it returns the first hit found, otherwise the closest.
     #[inline(always)]
     fn traverse<const ANY_HIT: bool, R: Recorder>(&self, ray: &Ray, rec: &mut R, width: LeafWidth) -> Option<Hit> {
-        let mut walk = Walk::idle();
-        if !walk.restart(self, ray, rec) {
-            return None;
-        }
+        let mut walk = Walk::start(self, ray, rec, true)?;
         while walk.step::<ANY_HIT, R>(self, rec, width) {}
         walk.best
     }
@@ -222,10 +219,10 @@ impl KdTree {
     /// recording every node it visits: what the descent's walks must match.
     #[cfg(test)]
     pub(super) fn traverse_from_root<const ANY_HIT: bool>(&self, ray: &Ray) -> (Option<Hit>, QueryStats) {
-        let (mut walk, mut stats) = (Walk::idle(), QueryStats::default());
-        if !walk.restart_with(self, ray, &mut stats, false) {
+        let mut stats = QueryStats::default();
+        let Some(mut walk) = Walk::start(self, ray, &mut stats, false) else {
             return (None, stats);
-        }
+        };
         while walk.step::<ANY_HIT, _>(self, &mut stats, LeafWidth::Four) {}
         (walk.best, stats)
     }
@@ -264,51 +261,68 @@ const STACK_SIZE: usize = MAX_LEVELS as usize + 2;
 pub(super) const DONE: u32 = u32::MAX;
 
 impl Walk {
-    /// A walk with no ray yet; [`Walk::restart`] gives it one.
+    /// The walk of `ray` for one query, at the node the descent of `start.rs` finds (the root
+    /// unless `descend`), which records in `rec` the nodes it passes; `None` when the ray is
+    /// invalid, misses the root box or has its segment in an empty leaf of the stored tail (a
+    /// walk from the root would end with no hit).
+    ///
+    /// Built only once the ray is known to enter the root box, field by field. The single-ray
+    /// queries used to restart an idle walk: LLVM kept the idle walk's two dozen stores at the
+    /// start of every query, though the walk was then overwritten or dropped, and for the
+    /// many rays that miss the box they were most of the work. One thread, 100,000 rays, the
+    /// two ways in one process, median of 30 paired passes, three runs: 0.78-0.97 of the time
+    /// in the AVX-512 copy (Sponza's diffuse rays, 98% of which miss the box, 0.78-0.81), the
+    /// dragon's diffuse rays 0.96-1.01 (`docs/traversal.md`, "Kept").
     #[inline(always)]
-    pub(super) fn idle() -> Walk {
-        let none = Ray::new(Vec3::ZERO, Vec3::X);
+    fn start<R: Recorder>(tree: &KdTree, ray: &Ray, rec: &mut R, descend: bool) -> Option<Walk> {
+        let (tr, t0, t1) = TraversalRay::entering(tree, ray)?;
+        let bounds = if descend { SegmentBounds::new(&tr, t0, t1, tree.scene_scale) } else { SegmentBounds::NONE };
+        let mut walk = Walk::at_root(ray, tr, t0, t1);
+        // Last, so that the misprediction at the descent's end throws away none of the set-up
+        // above.
+        walk.node = tree.start_node(&bounds, rec)?;
+        Some(walk)
+    }
+
+    /// The walk of `ray`, whose constants are `tr` and whose interval in the root box is
+    /// `[t0, t1]`, at the root with an empty stack.
+    #[inline(always)]
+    fn at_root(ray: &Ray, tr: TraversalRay, t0: f32, t1: f32) -> Walk {
+        let d = ray.direction;
         Walk {
-            tr: TraversalRay::new(&none, 0.0),
-            prepared: PreparedRay::new(&none),
-            dir_negative: [false; 3],
-            tmin: 0.0,
-            best_t: 0.0,
+            tr,
+            prepared: PreparedRay::new(ray),
+            dir_negative: [d.x < 0.0, d.y < 0.0, d.z < 0.0],
+            tmin: ray.tmin,
+            best_t: ray.tmax,
             best: None,
             node: 0,
-            t0: 0.0,
-            t1: 0.0,
+            t0,
+            t1,
             stack_len: 0,
             leaf_stage: 0,
             stack: [MaybeUninit::uninit(); STACK_SIZE],
         }
     }
 
-    /// Starts the walk of `ray` in place (the stack's old entries are never read again, so
-    /// they stay), at the node the descent of `start.rs` finds, which records in `rec` the
-    /// nodes it passes; false when the ray is invalid, misses the root box or has its segment
-    /// in an empty leaf of the stored tail (a walk from the root would end with no hit).
+    /// A walk with no ray yet, for the interleaved tracer's slots; [`Walk::restart`] gives it
+    /// one.
     #[inline(always)]
-    pub(super) fn restart<R: Recorder>(&mut self, tree: &KdTree, ray: &Ray, rec: &mut R) -> bool {
-        self.restart_with(tree, ray, rec, true)
+    pub(super) fn idle() -> Walk {
+        let none = Ray::new(Vec3::ZERO, Vec3::X);
+        Walk::at_root(&none, TraversalRay::new(&none, 0.0), 0.0, 0.0)
     }
 
-    /// [`Walk::restart`], from the root unless `descend`.
+    /// [`Walk::start`] in place, for the interleaved tracer's slots (the stack's old entries
+    /// are never read again, so they stay); false where `start` gives `None`.
     #[inline(always)]
-    fn restart_with<R: Recorder>(&mut self, tree: &KdTree, ray: &Ray, rec: &mut R, descend: bool) -> bool {
+    fn restart<R: Recorder>(&mut self, tree: &KdTree, ray: &Ray, rec: &mut R) -> bool {
         let Some((tr, t0, t1)) = TraversalRay::entering(tree, ray) else {
             return false;
         };
-        let bounds = if descend { SegmentBounds::new(&tr, t0, t1, tree.scene_scale) } else { SegmentBounds::NONE };
-        let d = ray.direction;
-        self.tr = tr;
-        self.prepared = PreparedRay::new(ray);
-        self.dir_negative = [d.x < 0.0, d.y < 0.0, d.z < 0.0];
-        (self.tmin, self.best_t, self.best) = (ray.tmin, ray.tmax, None);
-        (self.t0, self.t1) = (t0, t1);
-        (self.stack_len, self.leaf_stage) = (0, 0);
-        // Last, so that the misprediction at the descent's end throws away none of the
-        // set-up above.
+        let bounds = SegmentBounds::new(&tr, t0, t1, tree.scene_scale);
+        *self = Walk::at_root(ray, tr, t0, t1);
+        // Last, as in `start`.
         let Some(start) = tree.start_node(&bounds, rec) else {
             return false;
         };
