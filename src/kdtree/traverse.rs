@@ -269,10 +269,10 @@ impl Walk {
     /// Built only once the ray is known to enter the root box, field by field. The single-ray
     /// queries used to restart an idle walk: LLVM kept the idle walk's two dozen stores at the
     /// start of every query, though the walk was then overwritten or dropped, and for the
-    /// many rays that miss the box they were most of the work. One thread, 100,000 rays, the
-    /// two ways in one process, median of 30 paired passes, three runs: 0.78-0.97 of the time
-    /// in the AVX-512 copy (Sponza's diffuse rays, 98% of which miss the box, 0.78-0.81), the
-    /// dragon's diffuse rays 0.96-1.01 (`docs/traversal.md`, "Kept").
+    /// many rays that miss the box they were a large part of the work. One thread, 100,000
+    /// rays, the two ways in one process, median of 30 paired passes, three runs: 0.78-0.97 of
+    /// the time in the AVX-512 copy (Sponza's diffuse rays, 98% of which miss the box,
+    /// 0.78-0.81), the dragon's diffuse rays 0.96-1.01 (`docs/traversal.md`, "Kept").
     #[inline(always)]
     fn start<R: Recorder>(tree: &KdTree, ray: &Ray, rec: &mut R, descend: bool) -> Option<Walk> {
         let (tr, t0, t1) = TraversalRay::entering(tree, ray)?;
