@@ -305,29 +305,12 @@ impl Walk {
         }
     }
 
-    /// A walk with no ray yet, for the interleaved tracer's slots; [`Walk::restart`] gives it
-    /// one.
+    /// A walk with no ray yet, for the interleaved tracer's slots; [`Walk::restart_flat`] gives
+    /// it one.
     #[inline(always)]
     pub(super) fn idle() -> Walk {
         let none = Ray::new(Vec3::ZERO, Vec3::X);
         Walk::at_root(&none, TraversalRay::new(&none, 0.0), 0.0, 0.0)
-    }
-
-    /// [`Walk::start`] in place, for the interleaved tracer's slots (the stack's old entries
-    /// are never read again, so they stay); false where `start` gives `None`.
-    #[inline(always)]
-    fn restart<R: Recorder>(&mut self, tree: &KdTree, ray: &Ray, rec: &mut R) -> bool {
-        let Some((tr, t0, t1)) = TraversalRay::entering(tree, ray) else {
-            return false;
-        };
-        let bounds = SegmentBounds::new(&tr, t0, t1, tree.scene_scale);
-        *self = Walk::at_root(ray, tr, t0, t1);
-        // Last, as in `start`.
-        let Some(start) = tree.start_node(&bounds, rec) else {
-            return false;
-        };
-        self.node = start;
-        true
     }
 
     /// Handles the current node and moves to the next; false when the walk is over. With
@@ -422,13 +405,16 @@ impl Walk {
 }
 
 impl Walk {
-    /// [`Walk::restart`] for [`Walk::step_flat`]: the stack starts with an entry whose node is
-    /// [`DONE`], so that popping never needs to ask whether the stack is empty.
+    /// [`Walk::start`] in an interleaved tracer's slot, for [`Walk::step_flat`] (the stack's
+    /// old entries are never read again, so they stay); false where `start` gives `None`. The
+    /// stack starts with an entry whose node is [`DONE`], so that popping never needs to ask
+    /// whether the stack is empty.
     #[inline(always)]
     pub(super) fn restart_flat(&mut self, tree: &KdTree, ray: &Ray) -> bool {
-        if !self.restart(tree, ray, &mut Silent) {
+        let Some(walk) = Walk::start(tree, ray, &mut Silent, true) else {
             return false;
-        }
+        };
+        *self = walk;
         self.push(DONE, f32::NEG_INFINITY, f32::NEG_INFINITY);
         true
     }
