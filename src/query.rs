@@ -5,21 +5,26 @@ use crate::geometry::{Hit, Ray, Triangle};
 use crate::kdtree::{KdTree, ScatteredChooser};
 use rayon::prelude::*;
 
-/// Rays handed to one rayon task: large enough to amortize scheduling, small enough to
-/// balance the load when some rays are far costlier than others.
-const BATCH_CHUNK: usize = 1024;
+/// Rays handed to one rayon task: large enough to amortize scheduling and the end of each
+/// run's lane walks (`wide_walk.rs`), where lanes fall idle while the run's last walks finish;
+/// small enough to balance the load when some rays are far costlier than others. Two threads,
+/// 1M rays, 4,096 against 1,024 (median of eight pairs of passes in one process): closest hits
+/// 0.81-0.99 of the time on the twelve kinds of the README's table (Sponza's diffuse rays
+/// 0.81), any-hit queries 0.84-0.96 on ten and 1.03-1.04 on the bunny's and the dragon's
+/// diffuse rays; 2,048 fell in between.
+const BATCH_CHUNK: usize = 4096;
 
 /// `query` over consecutive runs of rays (each at most [`BATCH_CHUNK`] long, in order) on the
-/// current rayon pool. Each run answers into a buffer on its thread's stack, copied into the
-/// result's uninitialized memory: filling the result with defaults first was one thread
-/// writing 20 MB per million closest hits before the parallel part began.
+/// current rayon pool. Each run answers into a buffer of its own (on the heap: 80 KB of closest
+/// hits would be a large frame on a caller's stack), copied into the result's uninitialized
+/// memory: filling the result with defaults first was one thread writing 20 MB per million
+/// closest hits before the parallel part began.
 fn map_ray_runs<T: Copy + Default + Send>(rays: &[Ray], query: impl Fn(&[Ray], &mut [T]) + Sync) -> Vec<T> {
     let mut out = Vec::with_capacity(rays.len());
     out.spare_capacity_mut()[..rays.len()].par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(
         |(slots, rays)| {
-            let mut buffer = [T::default(); BATCH_CHUNK];
-            let answers = &mut buffer[..rays.len()];
-            query(rays, answers);
+            let mut answers = vec![T::default(); rays.len()];
+            query(rays, &mut answers);
             for (slot, &answer) in slots.iter_mut().zip(answers.iter()) {
                 slot.write(answer);
             }

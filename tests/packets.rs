@@ -19,8 +19,9 @@ fn packets_equal_single_rays_and_brute_force_on_the_bunny() {
     let (mesh, tree) = bunny();
     let oracle = BruteForce::new(&mesh);
     for kind in [RayKind::Camera, RayKind::Random, RayKind::Diffuse] {
-        // Enough rays for the batch queries to time both ways of tracing scattered rays.
-        let rays = generate(kind, &tree, &mesh.bounds(), 70_001, 3).unwrap();
+        // Enough rays (256Ki and one) for the batch queries to time both ways of tracing
+        // scattered rays.
+        let rays = generate(kind, &tree, &mesh.bounds(), 262_145, 3).unwrap();
         let single: Vec<_> = rays.iter().map(|r| tree.intersect(r)).collect();
         let occluded: Vec<_> = rays.iter().map(|r| tree.occluded(r)).collect();
         assert!(tree.intersect_all(&rays) == single, "{kind}: packet closest hits differ from single-ray ones");

@@ -41,8 +41,9 @@ const WIDE_PACKET_SIZE: usize = 16;
 const AVX2_PACKET_SIZE: usize = 8;
 
 /// Rays per piece of an any-hit stream's hit buffer: a multiple of every packet size, so that
-/// the pieces form the groups the whole slice would.
-const FLAG_PIECE: usize = 1024;
+/// the pieces form the groups the whole slice would, and as long as a batch's run, so that a
+/// run's lane walks start and end once (see `BATCH_CHUNK` in `query.rs`).
+const FLAG_PIECE: usize = 4096;
 
 /// Smallest cosine between two directions of a coherent packet (about 2.6 degrees apart).
 const COHERENT_COSINE: f32 = 0.999;
@@ -311,11 +312,11 @@ impl KdTree {
     }
 
     /// [`KdTree::occluded_stream`] for one run of a batch, as [`KdTree::intersect_run`]: the
-    /// first hits of pieces of [`FLAG_PIECE`] rays go to a buffer on the stack and come out
-    /// as flags.
+    /// first hits of pieces of [`FLAG_PIECE`] rays go to a buffer and come out as flags. The
+    /// buffer is on the heap (one allocation per call) rather than 80 KB of the caller's stack.
     pub(crate) fn occluded_run(&self, rays: &[Ray], out: &mut [bool], chooser: Option<&ScatteredChooser>) {
         assert_eq!(rays.len(), out.len(), "one answer per ray");
-        let mut buffer = [None; FLAG_PIECE];
+        let mut buffer = vec![None; rays.len().min(FLAG_PIECE)];
         for (rays, out) in rays.chunks(FLAG_PIECE).zip(out.chunks_mut(FLAG_PIECE)) {
             let hits = &mut buffer[..rays.len()];
             self.stream::<true>(rays, hits, chooser);

@@ -110,8 +110,9 @@ const PROBE_RUNS: u64 = 2;
 /// along the way can change its choice.
 const RECHECK_EVERY: u64 = 128;
 /// Batches with fewer rays than this are traced interleaved without timing: the probes of the
-/// slower way would cost more than choosing can gain.
-pub(crate) const CHOOSING_MIN_RAYS: usize = 64 * 1024;
+/// slower way would cost more than choosing can gain. Sixty-four runs (of `BATCH_CHUNK` in
+/// `query.rs`), so that the four probe runs are at most a sixteenth of a timed batch.
+pub(crate) const CHOOSING_MIN_RAYS: usize = 256 * 1024;
 /// Runs with fewer scattered rays than this are not timed (too short to say much).
 const TIMED_MIN_RAYS: usize = 64;
 
