@@ -5,7 +5,7 @@ use crate::geometry::{Hit, Ray, Triangle};
 use crate::kdtree::{KdTree, ScatteredChooser};
 use rayon::prelude::*;
 
-/// Rays handed to one rayon task: large enough to amortize scheduling and the end of each
+/// The most rays handed to one rayon task: large enough to amortize scheduling and the end of each
 /// run's lane walks (`wide_walk.rs`), where lanes fall idle while the run's last walks finish;
 /// small enough to balance the load when some rays are far costlier than others. Two threads,
 /// 1M rays, 4,096 against 1,024 (median of eight pairs of passes in one process): closest hits
@@ -14,22 +14,35 @@ use rayon::prelude::*;
 /// diffuse rays; 2,048 fell in between.
 const BATCH_CHUNK: usize = 4096;
 
-/// `query` over consecutive runs of rays (each at most [`BATCH_CHUNK`] long, in order) on the
-/// current rayon pool. Each run answers into a buffer of its own (on the heap: 80 KB of closest
+/// The fewest rays handed to one rayon task (see [`run_length`]).
+const MIN_RUN: usize = 64;
+
+/// Runs per thread that a batch too small for runs of [`BATCH_CHUNK`] is cut into.
+const RUNS_PER_THREAD: usize = 4;
+
+/// The length of the runs a batch of `rays` rays is cut into on `threads` threads:
+/// [`BATCH_CHUNK`], or shorter where that would leave threads without a run. Runs of 4,096
+/// would give `bench`'s 2,000-ray brute-force sample, whose every ray tests every triangle, to
+/// one thread of two.
+fn run_length(rays: usize, threads: usize) -> usize {
+    rays.div_ceil(RUNS_PER_THREAD * threads.max(1)).clamp(MIN_RUN, BATCH_CHUNK)
+}
+
+/// `query` over consecutive runs of rays (each [`run_length`] long but the last, in order) on
+/// the current rayon pool. Each run answers into a buffer of its own (on the heap: 80 KB of closest
 /// hits would be a large frame on a caller's stack), copied into the result's uninitialized
 /// memory: filling the result with defaults first was one thread writing 20 MB per million
 /// closest hits before the parallel part began.
 fn map_ray_runs<T: Copy + Default + Send>(rays: &[Ray], query: impl Fn(&[Ray], &mut [T]) + Sync) -> Vec<T> {
+    let run = run_length(rays.len(), rayon::current_num_threads());
     let mut out = Vec::with_capacity(rays.len());
-    out.spare_capacity_mut()[..rays.len()].par_chunks_mut(BATCH_CHUNK).zip(rays.par_chunks(BATCH_CHUNK)).for_each(
-        |(slots, rays)| {
-            let mut answers = vec![T::default(); rays.len()];
-            query(rays, &mut answers);
-            for (slot, &answer) in slots.iter_mut().zip(answers.iter()) {
-                slot.write(answer);
-            }
-        },
-    );
+    out.spare_capacity_mut()[..rays.len()].par_chunks_mut(run).zip(rays.par_chunks(run)).for_each(|(slots, rays)| {
+        let mut answers = vec![T::default(); rays.len()];
+        query(rays, &mut answers);
+        for (slot, &answer) in slots.iter_mut().zip(answers.iter()) {
+            slot.write(answer);
+        }
+    });
     // SAFETY: the runs' slots cover the first `rays.len()` elements exactly (the same chunk
     // size over slices of the same length), and each run wrote all of its slots; a panic in a
     // run propagates before this line, leaving the vector empty.
@@ -183,9 +196,31 @@ mod tests {
 
     /// Every ray gets its own answer, in order, whatever the batch's length against the run
     /// length (empty, one short of a run, exactly one, one over, several).
+    /// Large batches go in runs of `BATCH_CHUNK`; small ones still reach every thread.
+    #[test]
+    fn runs_are_long_for_large_batches_and_spread_small_ones_over_the_threads() {
+        assert_eq!(run_length(1_000_000, 2), BATCH_CHUNK);
+        assert_eq!(run_length(2_000, 2), 250);
+        assert_eq!(run_length(2_000, 1), 500);
+        assert_eq!(run_length(10, 8), MIN_RUN);
+        assert_eq!(run_length(0, 0), MIN_RUN);
+        for (rays, threads) in [(2_000usize, 2), (8_192, 2), (50_000, 16), (100_000, 4)] {
+            assert!(rays.div_ceil(run_length(rays, threads)) >= threads, "{rays} rays, {threads} threads");
+        }
+    }
+
     #[test]
     fn batches_answer_every_ray_in_order() {
-        for n in [0, 1, BATCH_CHUNK - 1, BATCH_CHUNK, BATCH_CHUNK + 1, 5 * BATCH_CHUNK + 17] {
+        for n in [
+            0,
+            1,
+            MIN_RUN + 1,
+            BATCH_CHUNK - 1,
+            BATCH_CHUNK,
+            BATCH_CHUNK + 1,
+            5 * BATCH_CHUNK + 17,
+            40 * BATCH_CHUNK + 3,
+        ] {
             let rays: Vec<Ray> = (0..n).map(|i| Ray::new(Vec3::new(i as f32, 0.0, 0.0), Vec3::X)).collect();
             let answers = map_rays(&rays, |r| r.origin.x as u32);
             assert_eq!(answers, (0..n as u32).collect::<Vec<_>>(), "{n} rays");
