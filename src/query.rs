@@ -5,13 +5,13 @@ use crate::geometry::{Hit, Ray, Triangle};
 use crate::kdtree::{KdTree, ScatteredChooser};
 use rayon::prelude::*;
 
-/// The most rays handed to one rayon task: large enough to amortize scheduling and the end of each
-/// run's lane walks (`wide_walk.rs`), where lanes fall idle while the run's last walks finish;
-/// small enough to balance the load when some rays are far costlier than others. Two threads,
-/// 1M rays, 4,096 against 1,024 (median of eight pairs of passes in one process): closest hits
-/// 0.81-0.99 of the time on the twelve kinds of the README's table (Sponza's diffuse rays
-/// 0.81), any-hit queries 0.84-0.96 on ten and 1.03-1.04 on the bunny's and the dragon's
-/// diffuse rays; 2,048 fell in between.
+/// The most rays handed to one rayon task: enough to amortize scheduling and the end of each
+/// run's lane walks (`wide_walk.rs`), where lanes fall idle while the run's last walks
+/// finish; few enough to balance the load when some rays are far costlier than others. Two
+/// threads, 1M rays, 4,096 against 1,024 (median of eight pairs of passes in one process):
+/// closest hits 0.81-0.99 of the time on the twelve kinds of the README's table (Sponza's
+/// diffuse rays 0.81), any-hit queries 0.84-0.96 on ten and 1.03-1.04 on the bunny's and the
+/// dragon's diffuse rays; 2,048 fell in between.
 const BATCH_CHUNK: usize = 4096;
 
 /// The fewest rays handed to one rayon task (see [`run_length`]).
@@ -29,10 +29,10 @@ fn run_length(rays: usize, threads: usize) -> usize {
 }
 
 /// `query` over consecutive runs of rays (each [`run_length`] long but the last, in order) on
-/// the current rayon pool. Each run answers into a buffer of its own (on the heap: 80 KB of closest
-/// hits would be a large frame on a caller's stack), copied into the result's uninitialized
-/// memory: filling the result with defaults first was one thread writing 20 MB per million
-/// closest hits before the parallel part began.
+/// the current rayon pool. Each run answers into a buffer of its own (on the heap: 80 KB of
+/// closest hits would be a large frame on a caller's stack), copied into the result's
+/// uninitialized memory: filling the result with defaults first was one thread writing 20 MB
+/// per million closest hits before the parallel part began.
 fn map_ray_runs<T: Copy + Default + Send>(rays: &[Ray], query: impl Fn(&[Ray], &mut [T]) + Sync) -> Vec<T> {
     let run = run_length(rays.len(), rayon::current_num_threads());
     let mut out = Vec::with_capacity(rays.len());
@@ -194,8 +194,6 @@ mod tests {
     use super::*;
     use crate::geometry::Vec3;
 
-    /// Every ray gets its own answer, in order, whatever the batch's length against the run
-    /// length (empty, one short of a run, exactly one, one over, several).
     /// Large batches go in runs of `BATCH_CHUNK`; small ones still reach every thread.
     #[test]
     fn runs_are_long_for_large_batches_and_spread_small_ones_over_the_threads() {
@@ -209,6 +207,9 @@ mod tests {
         }
     }
 
+    /// Every ray gets its own answer, in order, whatever the batch's length against the run
+    /// length (empty, just over the shortest run, one short of a full run, exactly one, one
+    /// over, several, many).
     #[test]
     fn batches_answer_every_ray_in_order() {
         for n in [
