@@ -2,17 +2,8 @@
 
 use crate::brute::BruteForce;
 use crate::geometry::{Hit, Ray, Triangle};
-use crate::kdtree::{KdTree, ScatteredChooser};
+use crate::kdtree::{BATCH_CHUNK, KdTree, ScatteredChooser};
 use rayon::prelude::*;
-
-/// The most rays handed to one rayon task: enough to amortize scheduling and the end of each
-/// run's lane walks (`wide_walk.rs`), where lanes fall idle while the run's last walks
-/// finish; few enough to balance the load when some rays are far costlier than others. Two
-/// threads, 1M rays, 4,096 against 1,024 (median of eight pairs of passes in one process):
-/// closest hits 0.81-0.99 of the time on the twelve kinds of the README's table (Sponza's
-/// diffuse rays 0.81), any-hit queries 0.84-0.96 on ten and 1.03-1.04 on the bunny's and the
-/// dragon's diffuse rays; 2,048 fell in between.
-const BATCH_CHUNK: usize = 4096;
 
 /// The fewest rays handed to one rayon task (see [`run_length`]).
 const MIN_RUN: usize = 64;

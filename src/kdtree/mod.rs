@@ -34,7 +34,7 @@ pub use isa::{Isa, query_isa, requested_isa};
 pub use node::Node;
 pub use packet::{PACKET_SIZE, is_coherent};
 pub use stats::TreeStats;
-pub(crate) use stream::ScatteredChooser;
+pub(crate) use stream::{BATCH_CHUNK, ScatteredChooser};
 pub use traverse::QueryStats;
 
 use crate::geometry::{Aabb, Triangle};

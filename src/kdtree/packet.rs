@@ -20,7 +20,7 @@
 
 use super::lanes::{LaneMask, Lanes};
 use super::leaf::Leaf;
-use super::stream::{Scattered, ScatteredChooser};
+use super::stream::{BATCH_CHUNK, Scattered, ScatteredChooser};
 use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
 use super::{Isa, KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, axis_permutation, edge_in_f64, intersect_in_f64};
@@ -42,8 +42,8 @@ const AVX2_PACKET_SIZE: usize = 8;
 
 /// Rays per piece of an any-hit stream's hit buffer: a multiple of every packet size, so that
 /// the pieces form the groups the whole slice would, and as long as a batch's run, so that a
-/// run's lane walks start and end once (see `BATCH_CHUNK` in `query.rs`).
-const FLAG_PIECE: usize = 4096;
+/// run's lane walks start and end once.
+const FLAG_PIECE: usize = BATCH_CHUNK;
 
 /// Smallest cosine between two directions of a coherent packet (about 2.6 degrees apart).
 const COHERENT_COSINE: f32 = 0.999;

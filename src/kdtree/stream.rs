@@ -104,15 +104,24 @@ pub(super) enum Scattered {
     OneByOne,
 }
 
+/// The most rays a batch hands to one rayon task (`map_ray_runs` in `query.rs`): enough to
+/// amortize scheduling and the end of each run's lane walks (`wide_walk.rs`), where lanes fall
+/// idle while the run's last walks finish; few enough to balance the load when some rays are far costlier than others. Two
+/// threads, 1M rays, 4,096 against 1,024 (median of eight pairs of passes in one process):
+/// closest hits 0.81-0.99 of the time on the twelve kinds of the README's table (Sponza's
+/// diffuse rays 0.81), any-hit queries 0.84-0.96 on ten and 1.03-1.04 on the bunny's and the
+/// dragon's diffuse rays; 2,048 fell in between.
+pub(crate) const BATCH_CHUNK: usize = 4096;
+
 /// Runs each way of tracing is timed on before the faster one is chosen.
 const PROBE_RUNS: u64 = 2;
 /// After the probes, one run in this many takes the slower way, so a batch whose rays change
 /// along the way can change its choice.
 const RECHECK_EVERY: u64 = 128;
 /// Batches with fewer rays than this are traced interleaved without timing: the probes of the
-/// slower way would cost more than choosing can gain. Sixty-four runs (of `BATCH_CHUNK` in
-/// `query.rs`), so that the four probe runs are at most a sixteenth of a timed batch.
-pub(crate) const CHOOSING_MIN_RAYS: usize = 256 * 1024;
+/// slower way would cost more than choosing can gain. Sixty-four runs, so that the four probe
+/// runs are at most a sixteenth of a timed batch.
+pub(crate) const CHOOSING_MIN_RAYS: usize = 64 * BATCH_CHUNK;
 /// Runs with fewer scattered rays than this are not timed (too short to say much).
 const TIMED_MIN_RAYS: usize = 64;
 
