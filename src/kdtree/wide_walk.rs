@@ -99,10 +99,10 @@ struct Walks<const N: usize> {
     tmin: PerLane<f32, N>,
     /// Per axis, the lanes whose direction is negative on it.
     negative: [u16; 3],
-    /// Per-lane stacks, entry `k` of lane `l` at `k * N + l`.
+    /// Per-lane stacks, entry `k` of lane `l` at `k * N + l`: the node, and the interval as
+    /// one 64-bit word (`t0`'s bits low, `t1`'s high).
     stack_node: Vec<u32>,
-    stack_t0: Vec<f32>,
-    stack_t1: Vec<f32>,
+    stack_t: Vec<u64>,
     prepared: [PreparedRay; N],
     best: [Option<Hit>; N],
     ray: [usize; N],
@@ -127,8 +127,7 @@ impl<const N: usize> Walks<N> {
             tmin: zero,
             negative: [0; 3],
             stack_node: vec![DONE; STACK_DEPTH * N],
-            stack_t0: vec![0.0; STACK_DEPTH * N],
-            stack_t1: vec![0.0; STACK_DEPTH * N],
+            stack_t: vec![0; STACK_DEPTH * N],
             prepared: [idle; N],
             best: [None; N],
             ray: [usize::MAX; N],
@@ -142,8 +141,7 @@ impl<const N: usize> Walks<N> {
         self.stack_len.0[lane] = k as u32;
         let at = k * N + lane;
         self.node.0[lane] = self.stack_node[at];
-        self.t0.0[lane] = self.stack_t0[at];
-        self.t1.0[lane] = self.stack_t1[at];
+        (self.t0.0[lane], self.t1.0[lane]) = unpack_interval(self.stack_t[at]);
     }
 
     /// Pushes `(node, t0, t1)` on lane `lane`'s stack.
@@ -153,9 +151,27 @@ impl<const N: usize> Walks<N> {
         self.stack_len.0[lane] = k as u32 + 1;
         let at = k * N + lane;
         self.stack_node[at] = node;
-        self.stack_t0[at] = t0;
-        self.stack_t1[at] = t1;
+        self.stack_t[at] = pack_interval(t0, t1);
     }
+}
+
+/// A stack entry's interval as one word, `t0`'s bits low and `t1`'s high (x86 is little-endian,
+/// so in memory the word is the pair of floats `t0`, `t1`), so that the AVX-512 kernel moves an
+/// entry's interval as one 64-bit element of a scatter or gather: a push scatters 16 elements
+/// and a pop gathers 16 where separate `t0` and `t1` stacks took 32 each. One thread, 200,000
+/// rays, both layouts in one process alternating pass by pass, 16 pairs, two runs: 0.92-0.97
+/// of the time on six of the eight scattered kinds of the bunny, the dragon, Sponza and the
+/// conference room, 0.97-0.995 on Sponza's and the conference room's diffuse rays; the AVX2
+/// kernel, which reads the pairs with two gathers as before, level (0.98-1.01).
+#[inline(always)]
+fn pack_interval(t0: f32, t1: f32) -> u64 {
+    u64::from(t0.to_bits()) | (u64::from(t1.to_bits()) << 32)
+}
+
+/// The interval of [`pack_interval`].
+#[inline(always)]
+fn unpack_interval(word: u64) -> (f32, f32) {
+    (f32::from_bits(word as u32), f32::from_bits((word >> 32) as u32))
 }
 
 /// The vector part of a round for one instruction set, `N` lanes wide. Every method must
@@ -394,6 +410,10 @@ impl LaneKernel<16> for Avx512Lanes {
             let tail = _mm512_set1_epi32(tree.empty_tail as i32);
             let infinity = _mm512_set1_ps(f32::INFINITY);
             let lane_ids = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+            let interleave_low = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+            let interleave_high = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+            let evens = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+            let odds = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
             // A node is two 32-bit words, the payload (split or first index) and the flags.
             let words = tree.nodes.as_ptr().cast::<i32>();
             let node = _mm512_load_si512(w.node.0.as_ptr().cast());
@@ -461,11 +481,15 @@ impl LaneKernel<16> for Avx512Lanes {
             let stack_len = _mm512_load_si512(w.stack_len.0.as_ptr().cast());
             let slot = _mm512_add_epi32(_mm512_slli_epi32::<4>(stack_len), lane_ids);
             let stack_node = w.stack_node.as_mut_ptr().cast::<i32>();
-            let stack_t0 = w.stack_t0.as_mut_ptr();
-            let stack_t1 = w.stack_t1.as_mut_ptr();
+            let stack_t = w.stack_t.as_mut_ptr().cast::<i64>();
             _mm512_mask_i32scatter_epi32::<4>(stack_node, push, slot, second);
-            _mm512_mask_i32scatter_ps::<4>(stack_t0, push, slot, _mm512_max_ps(t0, near));
-            _mm512_mask_i32scatter_ps::<4>(stack_t1, push, slot, t1);
+            // The intervals as (t0, t1) pairs, lanes 0-7 and 8-15, one 64-bit element each.
+            let pushed_t0 = _mm512_max_ps(t0, near);
+            let low = _mm512_castps_si512(_mm512_permutex2var_ps(pushed_t0, interleave_low, t1));
+            let high = _mm512_castps_si512(_mm512_permutex2var_ps(pushed_t0, interleave_high, t1));
+            let (slot_low, slot_high) = (_mm512_castsi512_si256(slot), _mm512_extracti64x4_epi64::<1>(slot));
+            _mm512_mask_i32scatter_epi64::<8>(stack_t, push as u8, slot_low, low);
+            _mm512_mask_i32scatter_epi64::<8>(stack_t, (push >> 8) as u8, slot_high, high);
             let stack_len = _mm512_mask_add_epi32(stack_len, push, stack_len, one);
             // Go on to the nearer needed child, or pop where no child is needed.
             let next = _mm512_mask_blend_epi32(needs_first, second, first);
@@ -475,8 +499,14 @@ impl LaneKernel<16> for Avx512Lanes {
             let stack_len = _mm512_mask_sub_epi32(stack_len, pops, stack_len, one);
             let top = _mm512_add_epi32(_mm512_slli_epi32::<4>(stack_len), lane_ids);
             let node_next = _mm512_mask_i32gather_epi32::<4>(next, pops, top, stack_node.cast_const());
-            let t0_next = _mm512_mask_i32gather_ps::<4>(t0, pops, top, stack_t0.cast_const());
-            let t1_next = _mm512_mask_i32gather_ps::<4>(t1_next, pops, top, stack_t1.cast_const());
+            // The popped pairs, split back into a `t0` row and a `t1` row.
+            let (top_low, top_high) = (_mm512_castsi512_si256(top), _mm512_extracti64x4_epi64::<1>(top));
+            let zero = _mm512_setzero_si512();
+            let low = _mm512_mask_i32gather_epi64::<8>(zero, pops as u8, top_low, stack_t.cast_const());
+            let high = _mm512_mask_i32gather_epi64::<8>(zero, (pops >> 8) as u8, top_high, stack_t.cast_const());
+            let (low, high) = (_mm512_castsi512_ps(low), _mm512_castsi512_ps(high));
+            let t0_next = _mm512_mask_blend_ps(pops, t0, _mm512_permutex2var_ps(low, evens, high));
+            let t1_next = _mm512_mask_blend_ps(pops, t1_next, _mm512_permutex2var_ps(low, odds, high));
             _mm512_store_si512(w.node.0.as_mut_ptr().cast(), _mm512_mask_blend_epi32(inner, node, node_next));
             _mm512_store_ps(w.t0.0.as_mut_ptr(), _mm512_mask_blend_ps(inner, t0, t0_next));
             _mm512_store_ps(w.t1.0.as_mut_ptr(), _mm512_mask_blend_ps(inner, t1, t1_next));
@@ -709,8 +739,11 @@ impl LaneKernel<8> for Avx2Lanes {
             let top = _mm256_add_epi32(_mm256_slli_epi32::<3>(stack_len), lane_ids);
             let node_next = _mm256_mask_i32gather_epi32::<4>(next, w.stack_node.as_ptr().cast(), top, pops);
             let pops = _mm256_castsi256_ps(pops);
-            let t0_next = _mm256_mask_i32gather_ps::<4>(t0, w.stack_t0.as_ptr(), top, pops);
-            let t1_next = _mm256_mask_i32gather_ps::<4>(t1_next, w.stack_t1.as_ptr(), top, pops);
+            // The intervals are pairs of floats: `t0` at twice the entry's index, `t1` after it.
+            let stack_t = w.stack_t.as_ptr().cast::<f32>();
+            let twice = _mm256_slli_epi32::<1>(top);
+            let t0_next = _mm256_mask_i32gather_ps::<4>(t0, stack_t, twice, pops);
+            let t1_next = _mm256_mask_i32gather_ps::<4>(t1_next, stack_t, _mm256_add_epi32(twice, one), pops);
             _mm256_store_si256(w.node.0.as_mut_ptr().cast(), _mm256_blendv_epi8(node, node_next, inner));
             let inner_float = _mm256_castsi256_ps(inner);
             _mm256_store_ps(w.t0.0.as_mut_ptr(), _mm256_blendv_ps(t0, t0_next, inner_float));
