@@ -106,11 +106,11 @@ pub(super) enum Scattered {
 
 /// The most rays a batch hands to one rayon task (`map_ray_runs` in `query.rs`): enough to
 /// amortize scheduling and the end of each run's lane walks (`wide_walk.rs`), where lanes fall
-/// idle while the run's last walks finish; few enough to balance the load when some rays are far costlier than others. Two
-/// threads, 1M rays, 4,096 against 1,024 (median of eight pairs of passes in one process):
-/// closest hits 0.81-0.99 of the time on the twelve kinds of the README's table (Sponza's
-/// diffuse rays 0.81), any-hit queries 0.84-0.96 on ten and 1.03-1.04 on the bunny's and the
-/// dragon's diffuse rays; 2,048 fell in between.
+/// idle while the run's last walks finish; few enough to balance the load when some rays are
+/// far costlier than others. Two threads, 1M rays, 4,096 against 1,024 (median of eight pairs
+/// of passes in one process): closest hits 0.81-0.99 of the time on the twelve kinds of the
+/// README's table (Sponza's diffuse rays 0.81), any-hit queries 0.84-0.96 on ten and 1.03-1.04
+/// on the bunny's and the dragon's diffuse rays; 2,048 fell in between.
 pub(crate) const BATCH_CHUNK: usize = 4096;
 
 /// Runs each way of tracing is timed on before the faster one is chosen.
