@@ -188,9 +188,10 @@ struct DotArgs {
     /// Output file.
     #[arg(short = 'o', long = "out")]
     out: PathBuf,
-    /// dot, svg or png (svg and png run Graphviz `dot`).
-    #[arg(long, default_value = "dot", value_parser = ["dot", "svg", "png"])]
-    format: String,
+    /// dot, svg or png (svg and png run Graphviz `dot`); by default the output's extension
+    /// (`.svg`, `.png`) picks it, and any other name gets dot text.
+    #[arg(long, value_parser = ["dot", "svg", "png"])]
+    format: Option<String>,
     /// Draw only the top D levels (1 = the root alone); each subtree below is one marker.
     #[arg(long, value_name = "D", value_parser = clap::value_parser!(u32).range(1..))]
     depth: Option<u32>,
@@ -201,7 +202,7 @@ struct DotArgs {
 #[derive(Args)]
 struct RenderArgs {
     mesh: PathBuf,
-    /// Output PNG.
+    /// Output PNG (the name must end in `.png`).
     #[arg(short = 'o', long = "out")]
     out: PathBuf,
     #[arg(long, default_value_t = 640)]
@@ -522,9 +523,24 @@ fn make_rays(a: RaysArgs) -> Result<()> {
 }
 
 fn draw_tree(a: DotArgs) -> Result<()> {
+    let format = match &a.format {
+        Some(format) => format.as_str(),
+        None if has_extension(&a.out, "svg") => "svg",
+        None if has_extension(&a.out, "png") => "png",
+        None => "dot",
+    };
+    // Graphviz reads the `.dot` file written next to the output: the output must be another file.
+    if format != "dot" && has_extension(&a.out, "dot") {
+        bail!("{}: --format {format} needs an output other than the .dot file it is made from", a.out.display());
+    }
     let mesh = load(&a.mesh)?;
     let tree = build(&mesh, &a.build)?;
-    write_tree_picture(&tree, &a.out, &a.format, a.depth)
+    write_tree_picture(&tree, &a.out, format, a.depth)
+}
+
+/// Whether `path`'s extension is `ext`, in any case.
+fn has_extension(path: &Path, ext: &str) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case(ext))
 }
 
 /// Writes the dot text, then runs Graphviz for svg or png. Without Graphviz the `.dot` file is
@@ -579,6 +595,10 @@ fn row_progress(rows: u32) -> ProgressBar {
 }
 
 fn render_image(a: RenderArgs) -> Result<()> {
+    // Checked first, so that a long render is not thrown away at the end.
+    if !has_extension(&a.out, "png") {
+        bail!("{}: render writes PNG images; give the output a .png name", a.out.display());
+    }
     let mesh = load(&a.mesh)?;
     let view = view_from(&a, &mesh.bounds())?;
     // The tree is built (under its own spinner) before the progress bar appears.

@@ -206,6 +206,14 @@ fn bad_input_gives_one_line_and_exit_2() {
         fails(&["rays", s(&mesh), "--kind", "camera", "--count", "100000000000000", "-o", s(&dir.path().join("r"))]);
     assert!(huge.contains("--count"), "{huge}");
     assert!(fails(&["bench", s(&mesh), "--repeat", "0"]).contains("--repeat"));
+    // Graphviz would read and write the same file.
+    let own_source = dir.path().join("tree.dot");
+    assert!(fails(&["dot", s(&mesh), "-o", s(&own_source), "--format", "svg"]).contains("tree.dot"));
+    assert!(!own_source.exists());
+    // A render is PNG; another name is refused before any work, not written as PNG.
+    let jpeg = dir.path().join("render.jpg");
+    assert!(fails(&["render", s(&mesh), "-o", s(&jpeg)]).contains("render.jpg"));
+    assert!(!jpeg.exists());
     fails(&["frobnicate"]);
 }
 
@@ -419,8 +427,9 @@ fn svg_and_png_through_graphviz() {
     assert!(text.contains("<svg") && text.trim_end().ends_with("</svg>"), "not an SVG");
     assert!(text.contains("SplitPosition: "));
     check_dot_tree(&std::fs::read_to_string(dir.path().join("tree.dot")).unwrap());
+    // Without --format, the extension picks it.
     let png = dir.path().join("tree.png");
-    ok(&["dot", s(&mesh), "-o", s(&png), "--format", "png", "--depth", "4"]);
+    ok(&["dot", s(&mesh), "-o", s(&png), "--depth", "4"]);
     let decoder = png::Decoder::new(std::fs::File::open(&png).unwrap());
     let mut reader = decoder.read_info().unwrap();
     let mut buf = vec![0; reader.output_buffer_size()];
@@ -432,19 +441,21 @@ fn svg_and_png_through_graphviz() {
 fn svg_and_png_without_graphviz_still_write_the_dot_file() {
     let dir = temp_dir();
     let mesh = cube(dir.path());
-    for format in ["svg", "png"] {
-        let out = dir.path().join(format!("tree-{format}.{format}"));
+    for (format, flags) in [("svg", &["--format", "svg"][..]), ("png", &["--format", "png"][..]), ("svg", &[][..])] {
+        let out = dir.path().join(format!("tree-{format}{}.{format}", flags.len()));
         let result = Command::new(env!("CARGO_BIN_EXE_kdray"))
-            .args(["dot", s(&mesh), "-o", s(&out), "--format", format])
+            .args(["dot", s(&mesh), "-o", s(&out)])
+            .args(flags)
             .env("PATH", "")
             .output()
             .unwrap();
         assert_eq!(result.status.code(), Some(2));
         let err = String::from_utf8(result.stderr).unwrap();
         assert_eq!(err.trim_end().lines().count(), 1, "one-line message expected, got: {err}");
-        assert!(err.contains("apt-get install graphviz") && err.contains(&format!("tree-{format}.dot")), "{err}");
+        let dot_file = out.with_extension("dot");
+        assert!(err.contains("apt-get install graphviz") && err.contains(s(&dot_file)), "{err}");
         assert!(!out.exists());
-        check_dot_tree(&std::fs::read_to_string(dir.path().join(format!("tree-{format}.dot"))).unwrap());
+        check_dot_tree(&std::fs::read_to_string(&dot_file).unwrap());
     }
 }
 
