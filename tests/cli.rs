@@ -206,6 +206,12 @@ fn bad_input_gives_one_line_and_exit_2() {
         fails(&["rays", s(&mesh), "--kind", "camera", "--count", "100000000000000", "-o", s(&dir.path().join("r"))]);
     assert!(huge.contains("--count"), "{huge}");
     assert!(fails(&["bench", s(&mesh), "--repeat", "0"]).contains("--repeat"));
+    // A mesh no camera ray hits (its one triangle has no area) gives no diffuse rays; the
+    // message names the mesh among those benchmarked.
+    let flat = dir.path().join("flat.obj");
+    std::fs::write(&flat, "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n").unwrap();
+    let err = fails(&["bench", s(&mesh), s(&flat), "--kinds", "diffuse", "--count", "10"]);
+    assert!(err.contains("flat.obj") && err.contains("diffuse"), "{err}");
     // Graphviz would read and write the same file.
     let own_source = dir.path().join("tree.dot");
     assert!(fails(&["dot", s(&mesh), "-o", s(&own_source), "--format", "svg"]).contains("tree.dot"));

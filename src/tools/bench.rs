@@ -329,7 +329,8 @@ pub fn run_bench(options: &BenchOptions, mut on_batch: impl FnMut(&[EngineRun]) 
     for path in &options.meshes {
         let mesh = Mesh::load(path)?;
         let label = file_label(path);
-        pool.install(|| bench_mesh(options, &mesh, &label, threads, &mut rows, &mut on_batch))?;
+        pool.install(|| bench_mesh(options, &mesh, &label, threads, &mut rows, &mut on_batch))
+            .with_context(|| path.display().to_string())?;
     }
     Ok(rows)
 }
