@@ -215,7 +215,8 @@ struct RenderArgs {
     /// Point looked at (default: centre of the mesh).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     target: Option<Vec3>,
-    /// Up direction.
+    /// Up direction (default +y; not zero). One parallel to the view turns the image's
+    /// horizontal axis to +x.
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     up: Option<Vec3>,
     /// Vertical field of view in degrees.
@@ -565,6 +566,9 @@ fn view_from(a: &RenderArgs, bounds: &Aabb) -> Result<View> {
         camera.target = target;
     }
     if let Some(up) = a.up {
+        if up == Vec3::ZERO {
+            bail!("--up must not be zero");
+        }
         camera.up = up;
     }
     if let Some(fov) = a.fov {

@@ -220,6 +220,8 @@ fn bad_input_gives_one_line_and_exit_2() {
     let jpeg = dir.path().join("render.jpg");
     assert!(fails(&["render", s(&mesh), "-o", s(&jpeg)]).contains("render.jpg"));
     assert!(!jpeg.exists());
+    let png = dir.path().join("render.png");
+    assert!(fails(&["render", s(&mesh), "-o", s(&png), "--up", "0,0,0"]).contains("--up"));
     fails(&["frobnicate"]);
 }
 
