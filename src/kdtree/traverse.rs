@@ -139,12 +139,45 @@ impl TraversalRay {
 impl KdTree {
     /// The closest hit with `ray.tmin <= t <= ray.tmax`; ties go to the lowest triangle index.
     /// An invalid ray (see [`Ray::is_valid`]) is a miss.
+    ///
+    /// ```
+    /// use kdray::geometry::{Ray, Triangle, Vec3};
+    /// use kdray::kdtree::{BuildConfig, KdTree};
+    /// use kdray::mesh::Mesh;
+    ///
+    /// // Two parallel floors, at y = 0 and y = 1.
+    /// let floor = |y: f32| Triangle::new(Vec3::new(-1.0, y, -1.0), Vec3::new(1.0, y, -1.0), Vec3::new(0.0, y, 1.0));
+    /// let tree = KdTree::build(&Mesh::from_triangles(&[floor(0.0), floor(1.0)]).unwrap(), &BuildConfig::default());
+    /// // The direction need not be normalized: `t` is in units of its length.
+    /// let down = Ray::new(Vec3::new(0.0, 3.0, 0.0), Vec3::new(0.0, -2.0, 0.0));
+    /// let hit = tree.intersect(&down).unwrap();
+    /// assert_eq!((hit.triangle, hit.t), (1, 1.0));
+    /// // A range that starts past the upper floor finds the lower one.
+    /// assert_eq!(tree.intersect(&down.with_range(1.2, f32::INFINITY)).unwrap().triangle, 0);
+    /// assert!(tree.intersect(&down.with_range(0.0, 0.5)).is_none());
+    /// ```
     #[inline]
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
         self.trace_single::<false>(ray)
     }
 
     /// True when anything is hit with `ray.tmin <= t <= ray.tmax`; returns at the first hit.
+    ///
+    /// A shadow ray from a surface point towards a light covers the range up to the light
+    /// only:
+    ///
+    /// ```
+    /// use kdray::geometry::{Ray, Triangle, Vec3};
+    /// use kdray::kdtree::{BuildConfig, KdTree};
+    /// use kdray::mesh::Mesh;
+    ///
+    /// let blocker = Triangle::new(Vec3::new(-1.0, 1.0, -1.0), Vec3::new(1.0, 1.0, -1.0), Vec3::new(0.0, 1.0, 1.0));
+    /// let tree = KdTree::build(&Mesh::from_triangles(&[blocker]).unwrap(), &BuildConfig::default());
+    /// let point = Vec3::ZERO;
+    /// let to_light = |light: Vec3| Ray::new(point, light - point).with_range(1e-4, 1.0 - 1e-4);
+    /// assert!(tree.occluded(&to_light(Vec3::new(0.0, 2.0, 0.0))));
+    /// assert!(!tree.occluded(&to_light(Vec3::new(0.0, 0.5, 0.0))));
+    /// ```
     #[inline]
     pub fn occluded(&self, ray: &Ray) -> bool {
         self.trace_single::<true>(ray).is_some()
@@ -158,6 +191,21 @@ impl KdTree {
     }
 
     /// [`KdTree::intersect`] that also counts triangle tests and records visited nodes.
+    ///
+    /// ```
+    /// use kdray::geometry::{Ray, Vec3};
+    /// use kdray::kdtree::{BuildConfig, KdTree};
+    /// use kdray::mesh::Mesh;
+    ///
+    /// let mesh = Mesh::load("assets/bunny.ply")?;
+    /// let tree = KdTree::build(&mesh, &BuildConfig::default());
+    /// let ray = Ray::new(Vec3::new(0.0, 0.1, 1.0), Vec3::new(0.0, 0.0, -1.0));
+    /// let (hit, stats) = tree.intersect_with_stats(&ray);
+    /// assert_eq!(hit, tree.intersect(&ray));
+    /// assert_eq!(stats.traversed_nodes[0], 0, "every walk starts at the root");
+    /// assert!(stats.tested_triangles < 100, "a few leaves, not the mesh's 69,451 triangles");
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn intersect_with_stats(&self, ray: &Ray) -> (Option<Hit>, QueryStats) {
         let mut stats = QueryStats::default();
         let hit = self.traverse::<false, _>(ray, &mut stats, LeafWidth::Four);
