@@ -530,8 +530,8 @@ fn draw_tree(a: DotArgs) -> Result<()> {
         None if has_extension(&a.out, "png") => "png",
         None => "dot",
     };
-    // Graphviz reads the `.dot` file written next to the output: the output must be another file.
-    if format != "dot" && has_extension(&a.out, "dot") {
+    // Checked before the build: Graphviz would read and write the same file.
+    if format != "dot" && graphviz_source(&a.out) == a.out {
         bail!("{}: --format {format} needs an output other than the .dot file it is made from", a.out.display());
     }
     let mesh = load(&a.mesh)?;
@@ -544,6 +544,11 @@ fn has_extension(path: &Path, ext: &str) -> bool {
     path.extension().is_some_and(|e| e.eq_ignore_ascii_case(ext))
 }
 
+/// The `.dot` file written next to an svg or png output, for Graphviz to read.
+fn graphviz_source(out: &Path) -> PathBuf {
+    out.with_extension("dot")
+}
+
 /// Writes the dot text, then runs Graphviz for svg or png. Without Graphviz the `.dot` file is
 /// still written and the error says how to install it.
 fn write_tree_picture(tree: &KdTree, out: &Path, format: &str, depth: Option<u32>) -> Result<()> {
@@ -551,7 +556,7 @@ fn write_tree_picture(tree: &KdTree, out: &Path, format: &str, depth: Option<u32
     if format == "dot" {
         return std::fs::write(out, text).with_context(|| format!("{}: cannot write", out.display()));
     }
-    let dot_path = out.with_extension("dot");
+    let dot_path = graphviz_source(out);
     std::fs::write(&dot_path, &text).with_context(|| format!("{}: cannot write", dot_path.display()))?;
     dot::run_graphviz(&dot_path, out, format)
         .with_context(|| format!("{} was written, but not {}", dot_path.display(), out.display()))
