@@ -77,15 +77,17 @@ pub(super) struct TraversalRay {
 }
 
 impl TraversalRay {
+    /// The constants of a valid ray (see [`Ray::is_valid`]).
     pub(super) fn new(ray: &Ray, scene_scale: f32) -> TraversalRay {
-        let scale = ray.origin.abs().max_element() + scene_scale;
+        debug_assert!(ray.is_valid());
+        let scale = largest_magnitude(ray.origin) + scene_scale;
         // One SIMD division for the three reciprocals (the same correctly rounded quotients).
         let inv_dir = glam::Vec3A::ONE / glam::Vec3A::from(ray.direction);
         TraversalRay {
             origin: ray.origin.to_array(),
             direction: ray.direction.to_array(),
             inv_dir: inv_dir.to_array(),
-            pad: TRIANGLE_ERROR * scale / ray.direction.abs().max_element(),
+            pad: TRIANGLE_ERROR * scale / largest_magnitude(ray.direction),
         }
     }
 
@@ -97,7 +99,11 @@ impl TraversalRay {
             return None;
         }
         let tr = TraversalRay::new(ray, tree.scene_scale);
-        let (t0, t1) = tr.clip(&tree.root_box, ray.tmin, ray.tmax)?;
+        let (t0, t1) = if ray.direction.cmpne(Vec3::ZERO).all() {
+            clip_oblique(&tree.root_box, ray, tr.pad)?
+        } else {
+            tr.clip(&tree.root_box, ray.tmin, ray.tmax)?
+        };
         Some((tr, t0, t1))
     }
 
@@ -107,12 +113,10 @@ impl TraversalRay {
         self.pad + SPLIT_ERROR * t.abs()
     }
 
-    /// The padded parameter range inside `b`, intersected with `[tmin, tmax]`. Inlined, so
-    /// that each instruction set's copy of the traversal has its own: most of the AVX-512
-    /// copy's gain is here (with this function left out of line, that copy was no faster).
-    /// Branch-free forms of this loop (a select for the entry plane, ordered comparisons
-    /// instead of `max`/`min`) were 1.03x-1.06x slower in the AVX-512 copy and within 3% in
-    /// the baseline one.
+    /// The padded parameter range inside `b`, intersected with `[tmin, tmax]`, for any valid
+    /// ray; the queries clip rays with no zero direction component with [`clip_oblique`]
+    /// instead, which gives the same range. Inlined, so that each instruction set's copy of
+    /// the traversal has its own.
     #[inline(always)]
     pub(super) fn clip(&self, b: &Aabb, tmin: f32, tmax: f32) -> Option<(f32, f32)> {
         if b.is_empty() {
@@ -134,6 +138,51 @@ impl TraversalRay {
         }
         (t0 <= t1 && t0 < f32::INFINITY && t1 > f32::NEG_INFINITY).then_some((t0, t1))
     }
+}
+
+/// The largest of `v`'s absolute values, for a finite `v`. `max_element` also steps around
+/// NaN, at two more instructions a comparison, which every query would pay.
+#[inline(always)]
+fn largest_magnitude(v: Vec3) -> f32 {
+    let v = v.abs();
+    let xy = if v.x > v.y { v.x } else { v.y };
+    if xy > v.z { xy } else { v.z }
+}
+
+/// [`TraversalRay::clip`] of `ray` against `b` for a direction with no zero component, from
+/// the ray's own fields and its distance pad `pad`: the same operations on the same numbers,
+/// in straight-line code, which is all that a ray missing the root box costs. `clip`'s loop,
+/// with its branch for a zero component, stays a loop, and it reads the walk's copies of the
+/// ray's numbers back from the stack just after the query wrote them there (two of those
+/// reads span several writes, which the processor cannot forward).
+///
+/// One thread, 100,000 rays, against `clip` with `f32::max` and `min`, the two alternating
+/// pass by pass, medians of 20 pairs, in the AVX-512 copy: 0.93-0.99 of the time on eleven
+/// of the twelve cells of the README's table (Sponza's diffuse rays, 98% of which miss the
+/// box, 0.83), the dragon's diffuse rays 1.01. In the AVX2 and the baseline copies (14
+/// pairs): Sponza's diffuse rays 0.70-0.71, the conference room's 0.89-0.92, the other
+/// camera and diffuse cells 0.94-1.0.
+#[inline(always)]
+fn clip_oblique(b: &Aabb, ray: &Ray, pad: f32) -> Option<(f32, f32)> {
+    if b.is_empty() {
+        return None;
+    }
+    let o = ray.origin.to_array();
+    let inv_dir = (glam::Vec3A::ONE / glam::Vec3A::from(ray.direction)).to_array();
+    let pad_at = |t: f32| pad + SPLIT_ERROR * t.abs();
+    let (mut t0, mut t1) = (ray.tmin, ray.tmax);
+    for a in 0..3 {
+        let near = (b.min[a] - o[a]) * inv_dir[a];
+        let far = (b.max[a] - o[a]) * inv_dir[a];
+        let (near, far) = if near <= far { (near, far) } else { (far, near) };
+        // A bound is NaN only where a distance overflowed (infinity minus infinity); the
+        // comparison is then false and the running bound stays, as `f32::max` and `min` would
+        // keep it (they take two more instructions each).
+        let (entry, exit) = (near - pad_at(near), far + pad_at(far));
+        t0 = if entry > t0 { entry } else { t0 };
+        t1 = if exit < t1 { exit } else { t1 };
+    }
+    (t0 <= t1 && t0 < f32::INFINITY && t1 > f32::NEG_INFINITY).then_some((t0, t1))
 }
 
 impl KdTree {
@@ -581,4 +630,52 @@ fn prefetch_address(p: *const u8) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Ordinary coordinates, and those where the clip's arithmetic overflows or rounds to
+    /// zero: huge and subnormal values, zeros of both signs.
+    fn coordinate() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            6 => -1e3f32..1e3,
+            1 => -1e-30f32..1e-30,
+            1 => prop::sample::select(vec![0.0, -0.0, 1e-45, -1e-45, 1e-40, 3e38, -3e38, 1e30, -2e36]),
+        ]
+    }
+
+    fn vector() -> impl Strategy<Value = Vec3> {
+        (coordinate(), coordinate(), coordinate()).prop_map(|(x, y, z)| Vec3::new(x, y, z))
+    }
+
+    fn bound() -> impl Strategy<Value = f32> {
+        prop_oneof![3 => -1e3f32..1e3, 1 => prop::sample::select(vec![0.0, f32::INFINITY, f32::NEG_INFINITY, 1e-3])]
+    }
+
+    proptest! {
+        /// The queries' straight-line clip gives `clip`'s range (or its miss) on every valid
+        /// ray with no zero direction component, overflows included, and the largest
+        /// magnitude is `max_element`'s.
+        #[test]
+        fn the_straight_line_clip_is_the_loop(
+            origin in vector(),
+            direction in vector().prop_map(|d| Vec3::select(d.cmpeq(Vec3::ZERO), Vec3::ONE, d)),
+            corners in (vector(), vector()),
+            range in (bound(), bound()),
+            scene_scale in prop::sample::select(vec![0.0f32, 1.0, 1e3, 3e38]),
+        ) {
+            let ray = Ray::new(origin, direction).with_range(range.0.min(range.1), range.0.max(range.1));
+            prop_assert!(ray.is_valid());
+            let b = Aabb::new(corners.0.min(corners.1), corners.0.max(corners.1));
+            let tr = TraversalRay::new(&ray, scene_scale);
+            prop_assert_eq!(clip_oblique(&b, &ray, tr.pad), tr.clip(&b, ray.tmin, ray.tmax));
+            prop_assert_eq!(clip_oblique(&Aabb::EMPTY, &ray, tr.pad), None);
+            for v in [origin, direction] {
+                prop_assert_eq!(largest_magnitude(v).to_bits(), v.abs().max_element().to_bits());
+            }
+        }
+    }
 }
