@@ -373,7 +373,8 @@ impl Walk {
     #[inline(always)]
     fn start<R: Recorder>(tree: &KdTree, ray: &Ray, rec: &mut R, descend: bool) -> Option<Walk> {
         let (tr, t0, t1) = TraversalRay::entering(tree, ray)?;
-        let bounds = if descend { SegmentBounds::new(&tr, t0, t1, tree.scene_scale) } else { SegmentBounds::NONE };
+        let bounds =
+            if descend { SegmentBounds::new(ray, tr.pad, t0, t1, tree.scene_scale) } else { SegmentBounds::NONE };
         let mut walk = Walk::at_root(ray, tr, t0, t1);
         // Last, so that the misprediction at the descent's end throws away none of the set-up
         // above.

@@ -1036,7 +1036,7 @@ mod tests {
                 let Some(lane) = lane else { continue };
                 let (tr, t0, t1) = TraversalRay::entering(&tree, ray).expect("the lanes found it entering");
                 let mut path = QueryStats::default();
-                let scalar = tree.start_node(&SegmentBounds::new(&tr, t0, t1, tree.scene_scale), &mut path);
+                let scalar = tree.start_node(&SegmentBounds::new(ray, tr.pad, t0, t1, tree.scene_scale), &mut path);
                 let label = format!("{strategy}, {N} lanes: {ray:?}");
                 match lane {
                     None => assert_eq!(scalar, None, "{label}"),
