@@ -150,11 +150,11 @@ fn largest_magnitude(v: Vec3) -> f32 {
 }
 
 /// [`TraversalRay::clip`] of `ray` against `b` for a direction with no zero component, from
-/// the ray's own fields and its distance pad `pad`: the same operations on the same numbers,
-/// in straight-line code, which is all that a ray missing the root box costs. `clip`'s loop,
-/// with its branch for a zero component, stays a loop, and it reads the walk's copies of the
-/// ray's numbers back from the stack just after the query wrote them there (two of those
-/// reads span several writes, which the processor cannot forward).
+/// the ray's own fields and its distance pad `pad`: the same arithmetic on the same numbers,
+/// so the same range, in straight-line code, which is all that a ray missing the root box
+/// costs. `clip`'s loop, with its branch for a zero component, stays a loop, and it reads the
+/// walk's copies of the ray's numbers back from the stack just after the query wrote them
+/// there (two of those reads span several writes, which the processor cannot forward).
 ///
 /// One thread, 100,000 rays, against `clip` with `f32::max` and `min`, the two alternating
 /// pass by pass, medians of 20 pairs, in the AVX-512 copy: 0.93-0.99 of the time on eleven
