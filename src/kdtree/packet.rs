@@ -21,7 +21,7 @@
 use super::lanes::{LaneMask, Lanes};
 use super::leaf::Leaf;
 use super::stream::{BATCH_CHUNK, Scattered, ScatteredChooser};
-use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay};
+use super::traverse::{SPLIT_ERROR, TRIANGLE_ERROR, TraversalRay, clip};
 use super::{Isa, KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{DET_ERROR, Hit, Ray, Triangle, axis_permutation, edge_in_f64, intersect_in_f64};
 use glam::Vec4;
@@ -574,7 +574,7 @@ impl KdTree {
 
     /// Per-lane constants and each ray's interval inside the root box, for coherent rays;
     /// `None` when no ray enters the box. Lane for lane the same operations as
-    /// `TraversalRay::new`, `TraversalRay::clip` and `PreparedRay::new`.
+    /// `TraversalRay::new`, `traverse::clip` and `PreparedRay::new`.
     #[inline(always)]
     #[allow(clippy::type_complexity)]
     fn prepare_packet<const N: usize, L: Lanes<N>>(
@@ -602,12 +602,11 @@ impl KdTree {
             t1 = t1.min(far + (pad + L::splat(SPLIT_ERROR) * far.abs()));
         }
         if overflow.any() {
-            // A distance overflowed, where the vector min and max would differ from the scalar
-            // ones on NaN: clip those rays the scalar way.
+            // A distance overflowed, where the vector max and min, in this order, would differ
+            // from `clip`'s comparisons on NaN: clip those rays the scalar way.
             let (mut a0, mut a1) = (t0.to_array(), t1.to_array());
             for l in overflow.set_lanes() {
-                let clipped =
-                    TraversalRay::new(&rays[l], self.scene_scale).clip(&self.root_box, rays[l].tmin, rays[l].tmax);
+                let clipped = clip(&self.root_box, &rays[l], TraversalRay::new(&rays[l], self.scene_scale).pad);
                 (a0[l], a1[l]) = clipped.unwrap_or((f32::INFINITY, f32::NEG_INFINITY));
             }
             (t0, t1) = (L::from_array(a0), L::from_array(a1));

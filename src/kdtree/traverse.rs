@@ -99,11 +99,7 @@ impl TraversalRay {
             return None;
         }
         let tr = TraversalRay::new(ray, tree.scene_scale);
-        let (t0, t1) = if ray.direction.cmpne(Vec3::ZERO).all() {
-            clip_oblique(&tree.root_box, ray, tr.pad)?
-        } else {
-            tr.clip(&tree.root_box, ray.tmin, ray.tmax)?
-        };
+        let (t0, t1) = clip(&tree.root_box, ray, tr.pad)?;
         Some((tr, t0, t1))
     }
 
@@ -111,32 +107,6 @@ impl TraversalRay {
     #[inline(always)]
     fn pad_at(&self, t: f32) -> f32 {
         self.pad + SPLIT_ERROR * t.abs()
-    }
-
-    /// The padded parameter range inside `b`, intersected with `[tmin, tmax]`, for any valid
-    /// ray; the queries clip rays with no zero direction component with [`clip_oblique`]
-    /// instead, which gives the same range. Inlined, so that each instruction set's copy of
-    /// the traversal has its own.
-    #[inline(always)]
-    pub(super) fn clip(&self, b: &Aabb, tmin: f32, tmax: f32) -> Option<(f32, f32)> {
-        if b.is_empty() {
-            return None;
-        }
-        let (mut t0, mut t1) = (tmin, tmax);
-        for a in 0..3 {
-            if self.direction[a] == 0.0 {
-                if self.origin[a] < b.min[a] || self.origin[a] > b.max[a] {
-                    return None;
-                }
-                continue;
-            }
-            let near = (b.min[a] - self.origin[a]) * self.inv_dir[a];
-            let far = (b.max[a] - self.origin[a]) * self.inv_dir[a];
-            let (near, far) = if near <= far { (near, far) } else { (far, near) };
-            t0 = t0.max(near - self.pad_at(near));
-            t1 = t1.min(far + self.pad_at(far));
-        }
-        (t0 <= t1 && t0 < f32::INFINITY && t1 > f32::NEG_INFINITY).then_some((t0, t1))
     }
 }
 
@@ -149,25 +119,33 @@ fn largest_magnitude(v: Vec3) -> f32 {
     if xy > v.z { xy } else { v.z }
 }
 
-/// [`TraversalRay::clip`] of `ray` against `b` for a direction with no zero component, from
-/// the ray's own fields and its distance pad `pad`: the same arithmetic on the same numbers,
-/// so the same range, in straight-line code, which is all that a ray missing the root box
-/// costs. `clip`'s loop, with its branch for a zero component, stays a loop, and it reads the
-/// walk's copies of the ray's numbers back from the stack just after the query wrote them
-/// there (two of those reads span several writes, which the processor cannot forward).
+/// The padded parameter range of the valid `ray` inside `b`, intersected with its
+/// `[tmin, tmax]`; `pad` is its [`TraversalRay`]'s distance pad. Inlined, so that each
+/// instruction set's copy of the traversal has its own.
 ///
-/// One thread, 100,000 rays, against `clip` with `f32::max` and `min`, the two alternating
-/// pass by pass, medians of 20 pairs, in the AVX-512 copy: 0.93-0.99 of the time on eleven
-/// of the twelve cells of the README's table (Sponza's diffuse rays, 98% of which miss the
-/// box, 0.83), the dragon's diffuse rays 1.01. In the AVX2 and the baseline copies (14
-/// pairs): Sponza's diffuse rays 0.70-0.71, the conference room's 0.89-0.92, the other
-/// camera and diffuse cells 0.94-1.0.
+/// Straight-line code from the ray's own fields, which is all that a ray missing the root
+/// box costs. It replaced a loop over the axes with a branch for a zero direction component,
+/// which stayed a loop and read the walk's copies of the ray's numbers back from the stack
+/// just after the query wrote them there (two of those reads span several writes, which the
+/// processor cannot forward), and which took the bounds with the NaN-skipping `f32::max` and
+/// `min` (two more instructions each). One thread, 100,000 rays, the two alternating pass by
+/// pass, medians of 20 pairs, in the AVX-512 copy: 0.93-0.99 of the time on eleven of the
+/// twelve cells of the README's table (Sponza's diffuse rays, 98% of which miss the box,
+/// 0.83), the dragon's diffuse rays 1.01. In the AVX2 and the baseline copies (14 pairs):
+/// Sponza's diffuse rays 0.70-0.71, the conference room's 0.89-0.92, the other camera and
+/// diffuse cells 0.94-1.0. The ranges are the loop's (a property test compares them).
 #[inline(always)]
-fn clip_oblique(b: &Aabb, ray: &Ray, pad: f32) -> Option<(f32, f32)> {
+pub(super) fn clip(b: &Aabb, ray: &Ray, pad: f32) -> Option<(f32, f32)> {
     if b.is_empty() {
         return None;
     }
-    let o = ray.origin.to_array();
+    let (o, d) = (ray.origin.to_array(), ray.direction.to_array());
+    // Parallel to an axis's planes, the ray is inside their slab all along or never. Inside,
+    // that axis's distances below are infinite (or NaN, zero times infinity, where the origin
+    // lies on a plane) and leave the range as it is.
+    if d.contains(&0.0) && (0..3).any(|a| d[a] == 0.0 && (o[a] < b.min[a] || o[a] > b.max[a])) {
+        return None;
+    }
     let inv_dir = (glam::Vec3A::ONE / glam::Vec3A::from(ray.direction)).to_array();
     let pad_at = |t: f32| pad + SPLIT_ERROR * t.abs();
     let (mut t0, mut t1) = (ray.tmin, ray.tmax);
@@ -175,9 +153,8 @@ fn clip_oblique(b: &Aabb, ray: &Ray, pad: f32) -> Option<(f32, f32)> {
         let near = (b.min[a] - o[a]) * inv_dir[a];
         let far = (b.max[a] - o[a]) * inv_dir[a];
         let (near, far) = if near <= far { (near, far) } else { (far, near) };
-        // A bound is NaN only where a distance overflowed (infinity minus infinity); the
-        // comparison is then false and the running bound stays, as `f32::max` and `min` would
-        // keep it (they take two more instructions each).
+        // A NaN bound (infinity minus infinity after an overflow, or the cases above) fails
+        // the comparison, and the running bound stays, as `f32::max` and `min` would keep it.
         let (entry, exit) = (near - pad_at(near), far + pad_at(far));
         t0 = if entry > t0 { entry } else { t0 };
         t1 = if exit < t1 { exit } else { t1 };
@@ -656,14 +633,37 @@ mod tests {
         prop_oneof![3 => -1e3f32..1e3, 1 => prop::sample::select(vec![0.0, f32::INFINITY, f32::NEG_INFINITY, 1e-3])]
     }
 
+    /// The clip as a loop over the axes, with `f32::max` and `min` and a branch for a zero
+    /// direction component: the reference for [`clip`].
+    fn clip_by_axis(b: &Aabb, ray: &Ray, tr: &TraversalRay) -> Option<(f32, f32)> {
+        if b.is_empty() {
+            return None;
+        }
+        let (mut t0, mut t1) = (ray.tmin, ray.tmax);
+        for a in 0..3 {
+            if tr.direction[a] == 0.0 {
+                if tr.origin[a] < b.min[a] || tr.origin[a] > b.max[a] {
+                    return None;
+                }
+                continue;
+            }
+            let near = (b.min[a] - tr.origin[a]) * tr.inv_dir[a];
+            let far = (b.max[a] - tr.origin[a]) * tr.inv_dir[a];
+            let (near, far) = if near <= far { (near, far) } else { (far, near) };
+            t0 = t0.max(near - tr.pad_at(near));
+            t1 = t1.min(far + tr.pad_at(far));
+        }
+        (t0 <= t1 && t0 < f32::INFINITY && t1 > f32::NEG_INFINITY).then_some((t0, t1))
+    }
+
     proptest! {
-        /// The queries' straight-line clip gives `clip`'s range (or its miss) on every valid
-        /// ray with no zero direction component, overflows included, and the largest
+        /// The queries' straight-line clip gives the loop's range (or its miss) on every
+        /// valid ray, overflows and zero direction components included, and the largest
         /// magnitude is `max_element`'s.
         #[test]
         fn the_straight_line_clip_is_the_loop(
             origin in vector(),
-            direction in vector().prop_map(|d| Vec3::select(d.cmpeq(Vec3::ZERO), Vec3::ONE, d)),
+            direction in vector().prop_filter("a valid ray", |d| *d != Vec3::ZERO),
             corners in (vector(), vector()),
             range in (bound(), bound()),
             scene_scale in prop::sample::select(vec![0.0f32, 1.0, 1e3, 3e38]),
@@ -672,8 +672,18 @@ mod tests {
             prop_assert!(ray.is_valid());
             let b = Aabb::new(corners.0.min(corners.1), corners.0.max(corners.1));
             let tr = TraversalRay::new(&ray, scene_scale);
-            prop_assert_eq!(clip_oblique(&b, &ray, tr.pad), tr.clip(&b, ray.tmin, ray.tmax));
-            prop_assert_eq!(clip_oblique(&Aabb::EMPTY, &ray, tr.pad), None);
+            prop_assert_eq!(clip(&b, &ray, tr.pad), clip_by_axis(&b, &ray, &tr));
+            // A zero component with the origin on one of that axis's planes, or just outside.
+            for a in (0..3).filter(|&a| direction[a] == 0.0) {
+                for (plane, nudge) in [(b.min[a], 0.0), (b.max[a], 0.0), (b.min[a], -1.0), (b.max[a], 1.0)] {
+                    let mut o = origin;
+                    o[a] = plane + nudge;
+                    let on = Ray::new(o, direction).with_range(ray.tmin, ray.tmax);
+                    let tr = TraversalRay::new(&on, scene_scale);
+                    prop_assert_eq!(clip(&b, &on, tr.pad), clip_by_axis(&b, &on, &tr));
+                }
+            }
+            prop_assert_eq!(clip(&Aabb::EMPTY, &ray, tr.pad), None);
             for v in [origin, direction] {
                 prop_assert_eq!(largest_magnitude(v).to_bits(), v.abs().max_element().to_bits());
             }

@@ -793,8 +793,8 @@ fn set_up_in_lanes<const N: usize, L: Lanes<N>>(tree: &KdTree, a: &mut Arrivals<
             $v.abs().cmplt(infinity)
         };
     }
-    // The ray is valid and every direction component non-zero (so no `direction == 0` branch
-    // of the clip is taken).
+    // The ray is valid and every direction component non-zero (so the clip's test for rays
+    // parallel to an axis does not apply).
     let mut plain = tmin.cmple(tmax);
     for axis in 0..3 {
         plain &= finite!(o[axis]) & finite!(d[axis]) & d[axis].cmpne(zero);
@@ -816,8 +816,8 @@ fn set_up_in_lanes<const N: usize, L: Lanes<N>>(tree: &KdTree, a: &mut Arrivals<
             pad + L::splat(SPLIT_ERROR) * $t.abs()
         };
     }
-    // TraversalRay::clip against the root box. Nothing here is NaN but a padded bound that
-    // overflowed (infinity minus infinity), which `f32::max`/`min` skip; MAXPS and MINPS
+    // `clip` (traverse.rs) against the root box. Nothing here is NaN but a padded bound that
+    // overflowed (infinity minus infinity), which `clip`'s comparisons skip; MAXPS and MINPS
     // return their second operand then, so the running bound goes second.
     let (mut t0, mut t1) = (tmin, tmax);
     for axis in 0..3 {
