@@ -1,7 +1,7 @@
 //! `*_efficiency_*` tests: the tree must test far fewer triangles than brute force. Measured by
 //! counting ray/triangle tests, never by timing.
 
-mod common;
+use crate::common;
 
 use kdray::brute::BruteForce;
 use kdray::geometry::{Aabb, Ray, Vec3};

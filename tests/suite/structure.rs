@@ -1,9 +1,9 @@
 //! Structure checks: the hand-computed splits of the specification, and the invariants of
 //! trees built over small meshes with several configurations.
 
-mod common;
+use crate::common;
 
-use common::check_structure;
+use crate::common::check_structure;
 use kdray::geometry::{Ray, Triangle, Vec3};
 use kdray::kdtree::{BuildConfig, KdTree, Strategy};
 use kdray::mesh::Mesh;

@@ -1,8 +1,6 @@
 //! Opt-in checks on the large meshes in `../shared/models` (run with `-- --ignored`; CI does).
 
-mod common;
-
-use common::{check_structure, shared_model};
+use crate::common::{check_structure, shared_model};
 use kdray::brute::BruteForce;
 use kdray::kdtree::{BuildConfig, KdTree, MAX_LEVELS, Strategy};
 use kdray::mesh::Mesh;

@@ -1,6 +1,6 @@
 //! Renders: PNG files of the requested size, identical images from the tree and brute force.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -1,6 +1,6 @@
 //! The command line as scripts use it: outputs, formats, exit codes and error messages.
 
-mod common;
+use crate::common;
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};

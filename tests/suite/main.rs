@@ -1,0 +1,17 @@
+//! The integration tests, one module per area, in one test binary: `cargo test --release` links
+//! every test binary with the release profile's fat link-time optimization, 22 to 49 seconds
+//! apiece on this project's 2-core machine, so one binary instead of eight takes minutes off
+//! the suite. The benchmark's tests (`tests/bench.rs`) stay in a binary of their own: they
+//! install a counting allocator, whose peak-memory readings other tests would disturb.
+//!
+//! One area alone: `cargo test --release --test suite oracle::`.
+
+mod cli;
+mod common;
+mod efficiency;
+mod mesh_loading;
+mod oracle;
+mod packets;
+mod render;
+mod shared_meshes;
+mod structure;
