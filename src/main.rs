@@ -5,7 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use kdray::brute::BruteForce;
 use kdray::geometry::{Aabb, Ray, Vec3};
-use kdray::kdtree::{BuildConfig, KdTree, Strategy};
+use kdray::kdtree::{BuildConfig, KdTree, MAX_LEVELS, Strategy};
 use kdray::mesh::Mesh;
 use kdray::query::Intersector;
 use kdray::tools::bench::{self, BenchOptions, BuildOptions};
@@ -63,8 +63,9 @@ struct BuildArgs {
     /// Split strategy: sah, endpoints, uniform or uniform:N.
     #[arg(long, default_value = "sah", value_parser = parse_strategy)]
     strategy: Strategy,
-    /// Number of tree levels allowed (1 = one leaf; 0 = no explicit limit) [default: round(8 + 1.3 log2 N)].
-    #[arg(long)]
+    /// Number of tree levels allowed, at most 64, the traversal stack's size (1 = one leaf;
+    /// 0 = no limit but that one) [default: round(8 + 1.3 log2 N)].
+    #[arg(long, value_parser = clap::value_parser!(u32).range(0..=MAX_LEVELS as i64))]
     max_depth: Option<u32>,
     /// A node with at most this many triangles becomes a leaf.
     #[arg(long, default_value_t = BuildConfig::default().min_triangles)]

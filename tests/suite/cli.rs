@@ -202,6 +202,9 @@ fn bad_input_gives_one_line_and_exit_2() {
     assert!(fails(&["info", s(&mesh), "--strategy", "octree"]).contains("octree"));
     assert!(fails(&["info", s(&mesh), "--empty-bonus", "2"]).contains("empty_bonus"));
     fails(&["info", s(&mesh), "--threads", "0"]);
+    // The traversal stack holds 64 levels; a deeper limit is refused, not quietly lowered.
+    assert!(fails(&["info", s(&mesh), "--max-depth", "65"]).contains("--max-depth"));
+    assert!(ok(&["info", s(&mesh), "--max-depth", "64"]).contains("limit 64 levels"));
     let huge =
         fails(&["rays", s(&mesh), "--kind", "camera", "--count", "100000000000000", "-o", s(&dir.path().join("r"))]);
     assert!(huge.contains("--count"), "{huge}");
