@@ -457,7 +457,7 @@ impl KdTree {
                 }
                 Coherence::Similar => {
                     for (a, r) in answers.iter_mut().zip(group) {
-                        *a = self.trace_inline::<ANY_HIT>(r, isa);
+                        *a = self.trace_one::<ANY_HIT>(r, isa);
                     }
                 }
                 Coherence::Scattered => others.extend(first + start..first + start + PACKET_SIZE),

@@ -222,7 +222,7 @@ impl KdTree {
             },
             Scattered::OneByOne => {
                 for &i in which {
-                    out[i] = self.trace_inline::<ANY_HIT>(&rays[i], isa);
+                    out[i] = self.trace_one::<ANY_HIT>(&rays[i], isa);
                 }
             }
         }

@@ -268,9 +268,33 @@ impl KdTree {
     }
 
     isa::avx2_copy! {
-        /// [`KdTree::trace_single`]'s AVX2 copy.
+        /// [`KdTree::trace_single`]'s AVX2 copy; never inlined, so that the AVX2 batch's rays
+        /// traced one by one run it as single rays do ([`KdTree::trace_one`]).
+        #[inline(never)]
         pub(super) fn trace_single_avx2<const ANY_HIT: bool>(&self, ray: &Ray) -> Option<Hit> {
             self.trace_inline::<ANY_HIT>(ray, Isa::Avx2)
+        }
+    }
+
+    /// One ray of a batch traced to its end on its own, in the calling copy for `isa` (which
+    /// the processor must have). The AVX2 copy calls the single-ray query's own function: the
+    /// walk compiled into its batch loop ([`KdTree::trace_inline`]) shared that large
+    /// function's registers and frame and was slower. On an AMD EPYC (Zen 3, which has AVX2
+    /// but not AVX-512), one thread, 200,000-300,000 rays, the two ways in one process
+    /// alternating, medians of 12-16 pairs' time ratios: with every scattered ray of the batch
+    /// traced one by one, 0.92-0.97 of the time on the scattered kinds of the bunny, Sponza and
+    /// the conference room, the same time as single rays; with the batch's own choice of way,
+    /// the conference room's diffuse rays (where one by one wins) 0.94, the rest 0.97-1.03.
+    /// The baseline copy keeps the walk inline: out of line it took 1.02-1.17 of the time one
+    /// by one. The AVX-512 copy keeps it inline too, not having been measured on such a
+    /// processor this way.
+    #[inline(always)]
+    pub(super) fn trace_one<const ANY_HIT: bool>(&self, ray: &Ray, isa: Isa) -> Option<Hit> {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the caller's copy is the AVX2 one, so the processor has its features.
+            Isa::Avx2 => unsafe { self.trace_single_avx2::<ANY_HIT>(ray) },
+            _ => self.trace_inline::<ANY_HIT>(ray, isa),
         }
     }
 
