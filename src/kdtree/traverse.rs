@@ -15,6 +15,7 @@ use super::leaf::{Leaf, LeafWidth, test_leaf};
 use super::start::SegmentBounds;
 use super::{Isa, KdTree, MAX_LEVELS, Node, isa};
 use crate::geometry::{Aabb, Hit, PreparedRay, Ray, Vec3};
+use std::hint::select_unpredictable;
 use std::mem::MaybeUninit;
 
 /// Per-query counts, for tests and tools: how many ray/triangle tests ran and which nodes were
@@ -152,7 +153,13 @@ pub(super) fn clip(b: &Aabb, ray: &Ray, pad: f32) -> Option<(f32, f32)> {
     for a in 0..3 {
         let near = (b.min[a] - o[a]) * inv_dir[a];
         let far = (b.max[a] - o[a]) * inv_dir[a];
-        let (near, far) = if near <= far { (near, far) } else { (far, near) };
+        // Selected, not branched on: the baseline copy branched here, on the direction's
+        // sign, which scattered rays mispredict. On the AMD EPYC (Zen 3), one thread, 200,000
+        // rays, three runs of each version alternating (fastest of five passes, means of the
+        // runs), the baseline copy's single rays: Sponza's diffuse and random rays 0.95 and
+        // 0.94 of the time, the conference room's 0.98 and 0.95, Sponza's camera rays 1.01.
+        let ordered = near <= far;
+        let (near, far) = (select_unpredictable(ordered, near, far), select_unpredictable(ordered, far, near));
         // A NaN bound (infinity minus infinity after an overflow, or the cases above) fails
         // the comparison, and the running bound stays, as `f32::max` and `min` would keep it.
         let (entry, exit) = (near - pad_at(near), far + pad_at(far));
