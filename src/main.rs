@@ -64,7 +64,7 @@ struct BuildArgs {
     #[arg(long, default_value = "sah", value_parser = parse_strategy)]
     strategy: Strategy,
     /// Number of tree levels allowed, at most 64, the traversal stack's size (1 = one leaf;
-    /// 0 = no limit but that one) [default: round(8 + 1.3 log2 N)].
+    /// 0 = 64) [default: round(8 + 1.3 log2 N)].
     #[arg(long, value_parser = clap::value_parser!(u32).range(0..=MAX_LEVELS as i64))]
     max_depth: Option<u32>,
     /// A node with at most this many triangles becomes a leaf.
