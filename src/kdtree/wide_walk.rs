@@ -35,9 +35,9 @@
 //!
 //! The vector part of a round (the step at internal nodes and the node requests) is written
 //! once per instruction set, behind [`LaneKernel`]; the rest (leaves, new rays and their
-//! set-up, which runs in the kernel's [`Lanes`] type, the rounds) is shared. The AVX2 kernel has no scatter and no mask registers: it pushes with
-//! scalar stores and keeps its masks in vector lanes, turning them into bits where the
-//! shared part needs them.
+//! set-up, which runs in the kernel's [`Lanes`] type, the rounds) is shared. The AVX2 kernel
+//! has no scatter and no mask registers: it pushes and pops with scalar stores and loads and
+//! keeps its masks in vector lanes, turning them into bits where the shared part needs them.
 //!
 //! Each lane makes exactly the decisions of `Walk::step_flat` and starts from exactly the
 //! set-up of `TraversalRay::entering` and `PreparedRay::new` (the same IEEE operations on the
@@ -623,7 +623,7 @@ impl LaneKernel<8> for Avx2Lanes {
     /// [`Avx512Lanes::inner_round`] in eight lanes, with the same operations on the same
     /// numbers. The masks live in vector lanes (all ones or all zeros) and become bits where
     /// the shared part needs them; the far children are pushed with scalar stores (AVX2 has
-    /// no scatter).
+    /// no scatter) and popped with scalar loads.
     #[inline(always)]
     unsafe fn inner_round(tree: &KdTree, w: &mut Walks<8>) -> u16 {
         unsafe {
@@ -737,13 +737,29 @@ impl LaneKernel<8> for Avx2Lanes {
             // A popping lane's mask is -1: adding it takes one off the stack length.
             let stack_len = _mm256_add_epi32(_mm256_load_si256(w.stack_len.0.as_ptr().cast()), pops);
             let top = _mm256_add_epi32(_mm256_slli_epi32::<3>(stack_len), lane_ids);
-            let node_next = _mm256_mask_i32gather_epi32::<4>(next, w.stack_node.as_ptr().cast(), top, pops);
-            let pops = _mm256_castsi256_ps(pops);
-            // The intervals are pairs of floats: `t0` at twice the entry's index, `t1` after it.
-            let stack_t = w.stack_t.as_ptr().cast::<f32>();
-            let twice = _mm256_slli_epi32::<1>(top);
-            let t0_next = _mm256_mask_i32gather_ps::<4>(t0, stack_t, twice, pops);
-            let t1_next = _mm256_mask_i32gather_ps::<4>(t1_next, stack_t, _mm256_add_epi32(twice, one), pops);
+            // The popping lanes' top entries, read one lane at a time and blended in. One
+            // thread, 200,000 rays, against three masked gathers (node, t0, t1), both in one
+            // process alternating, medians of 16 pairs, on an AMD EPYC (Zen 3): 0.91-0.97 of
+            // the time on the scattered kinds of the bunny, the dragon, Sponza and the
+            // conference room. Loading the nodes one lane at a time instead of the two gathers
+            // above was level (0.98-1.01).
+            let (mut node_next, mut t0_next, mut t1_next) = (next, t0, t1_next);
+            let pop_bits = bits!(pops);
+            if pop_bits != 0 {
+                let mut tops = PerLane([0u32; 8]);
+                _mm256_store_si256(tops.0.as_mut_ptr().cast(), top);
+                for lane in set_bits(pop_bits as u32) {
+                    // SAFETY: a popping lane's top is below its stack length, so in its stack.
+                    let at = tops.0[lane] as usize;
+                    let (node, (e0, e1)) =
+                        (*w.stack_node.get_unchecked(at), unpack_interval(*w.stack_t.get_unchecked(at)));
+                    let here = _mm256_cmpeq_epi32(lane_ids, _mm256_set1_epi32(lane as i32));
+                    node_next = _mm256_blendv_epi8(node_next, _mm256_set1_epi32(node as i32), here);
+                    let here = _mm256_castsi256_ps(here);
+                    t0_next = _mm256_blendv_ps(t0_next, _mm256_set1_ps(e0), here);
+                    t1_next = _mm256_blendv_ps(t1_next, _mm256_set1_ps(e1), here);
+                }
+            }
             _mm256_store_si256(w.node.0.as_mut_ptr().cast(), _mm256_blendv_epi8(node, node_next, inner));
             let inner_float = _mm256_castsi256_ps(inner);
             _mm256_store_ps(w.t0.0.as_mut_ptr(), _mm256_blendv_ps(t0, t0_next, inner_float));
