@@ -611,16 +611,36 @@ pub(super) fn unsplit_sides(origin: f32, direction: f32, split: f32) -> (bool, b
     if direction == 0.0 && origin != split { (origin < split, origin > split) } else { (true, true) }
 }
 
+/// Lines that [`prefetch_all`] asks for without a loop: 512 bytes, a leaf of twelve triangles.
+const UNROLLED_LINES: usize = 8;
+
 /// Asks for every cache line of `items` ahead of their use.
+///
+/// The first [`UNROLLED_LINES`] requests go without a loop, their offsets clamped to the last
+/// byte (a short run asks for its last line again instead of the next run's); only longer runs
+/// loop over the rest. A loop over every line, whose trip count is the leaf's size, mispredicted
+/// its exit at nearly every leaf: valgrind's branch simulation put 6.9 mispredicted branches
+/// per ray there on the bunny's diffuse rays in the AVX2 lane walks. On an AMD EPYC (Zen 3),
+/// one thread, 200,000 rays, `intersect_stream`, both ways in one process alternating pass by
+/// pass, medians of 12 pairs: the scattered kinds of the bunny, the dragon, Sponza and the
+/// conference room took 0.94-0.99 of the time in the AVX2 copy (the conference room's random
+/// and diffuse rays 0.94 and 0.95, the dragon's diffuse rays 0.96), the camera kinds 1.00-1.01;
+/// the baseline copy's interleaved walks 0.98-1.00. Four lines without a loop gave 0.97-1.00,
+/// twelve and sixteen no more than eight.
 #[inline(always)]
 pub(super) fn prefetch_all<T>(items: &[T]) {
     let start = items.as_ptr().cast::<u8>();
-    let bytes = std::mem::size_of_val(items);
-    for offset in (0..bytes).step_by(64) {
-        prefetch_address(start.wrapping_add(offset));
+    let last = std::mem::size_of_val(items).saturating_sub(1);
+    for line in 0..UNROLLED_LINES {
+        prefetch_address(start.wrapping_add((line * 64).min(last)));
     }
     // The last byte's line, which the stride skips when the run does not start a line.
-    prefetch_address(start.wrapping_add(bytes.saturating_sub(1)));
+    prefetch_address(start.wrapping_add(last));
+    if last >= UNROLLED_LINES * 64 {
+        for offset in (UNROLLED_LINES * 64..last).step_by(64) {
+            prefetch_address(start.wrapping_add(offset));
+        }
+    }
 }
 
 /// Asks for the cache line of `p` ahead of its use.
