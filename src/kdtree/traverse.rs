@@ -618,9 +618,10 @@ const UNROLLED_LINES: usize = 8;
 ///
 /// The first [`UNROLLED_LINES`] requests go without a loop, their offsets clamped to the last
 /// byte (a short run asks for its last line again instead of the next run's); only longer runs
-/// loop over the rest. A loop over every line, whose trip count is the leaf's size, mispredicted
-/// its exit at nearly every leaf: valgrind's branch simulation put 6.9 mispredicted branches
-/// per ray there on the bunny's diffuse rays in the AVX2 lane walks. On an AMD EPYC (Zen 3),
+/// loop over the rest. A loop over every line, whose trip count is the leaf's size, often
+/// mispredicted its exit: valgrind's branch simulation (20,000 of the bunny's diffuse rays,
+/// AVX2 lane walks) put 2.7 of the walks' 19.4 mispredicted branches per ray there, 1.6 of
+/// 18.0 now (the branch for leaves of more than twelve triangles). On an AMD EPYC (Zen 3),
 /// one thread, 200,000 rays, `intersect_stream`, both ways in one process alternating pass by
 /// pass, medians of 12 pairs: the scattered kinds of the bunny, the dragon, Sponza and the
 /// conference room took 0.94-0.99 of the time in the AVX2 copy (the conference room's random
