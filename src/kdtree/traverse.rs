@@ -637,6 +637,8 @@ pub(super) fn prefetch_all<T>(items: &[T]) {
     }
     // The last byte's line, which the stride skips when the run does not start a line.
     prefetch_address(start.wrapping_add(last));
+    // The range below is empty without this test too, but then the loop's trip count is
+    // worked out for every leaf: 1.001-1.008 of the time on the scattered kinds (12 pairs).
     if last >= UNROLLED_LINES * 64 {
         for offset in (UNROLLED_LINES * 64..last).step_by(64) {
             prefetch_address(start.wrapping_add(offset));
